@@ -1,0 +1,120 @@
+"""The ``tracking`` command line. Sub-commands live in their own modules and register
+themselves through ``COMMANDS``; user mistakes become one line on stderr and exit 2."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from tracking.errors import UserError
+
+# Modules with a ``register(subparsers)`` function, in the order of ``tracking --help``.
+COMMANDS: list[str] = [
+    "tracking.cli_run",
+    "tracking.bench",
+]
+
+SCENARIO_TABLES = {"name", "time", "robot", "noise", "reference", "arena", "cost"}
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that reports a usage mistake in one line (exit 2), not usage plus error."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def option_namespaces() -> set[str]:
+    """Namespaces ``--set`` accepts besides the scenario's tables."""
+    from tracking.controllers import CONTROLLERS
+    from tracking.sim import SIMULATORS
+
+    return set(CONTROLLERS) | set(SIMULATORS) | {"video"}
+
+
+def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """Split ``--set KEY=VALUE`` items into scenario overrides (dotted keys) and options
+    by namespace (``{"cec": {"horizon": 15}}``)."""
+    from tracking.scenario import parse_value
+
+    scenario: dict[str, Any] = {}
+    options: dict[str, dict[str, Any]] = {}
+    namespaces = option_namespaces()
+    for item in items or []:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UserError(f"--set {item}: expected KEY=VALUE")
+        value = parse_value(text.strip())
+        top, dot, rest = key.partition(".")
+        if top in SCENARIO_TABLES:
+            scenario[key] = value
+        elif top in namespaces and dot and rest:
+            options.setdefault(top, {})[rest] = value
+        else:
+            allowed = ", ".join(sorted(SCENARIO_TABLES | namespaces))
+            raise UserError(f"--set {key}: unknown key (first part must be one of: {allowed})")
+    return scenario, options
+
+
+def check_outputs(paths: dict[str, str | None], force: bool) -> None:
+    """Refuse, before any work, to overwrite a user's existing file without ``--force``."""
+    for flag, path in paths.items():
+        if path is None:
+            continue
+        p = Path(path)
+        if p.is_dir():
+            raise UserError(f"{flag} {path}: is a directory")
+        if p.exists() and not force:
+            raise UserError(f"{flag} {path}: file exists (pass --force to overwrite)")
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write JSON through a temporary file and a rename: never a half-written result."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(
+        prog="tracking",
+        description="Safe trajectory tracking of a differential-drive robot: run a controller "
+        "(baseline, CEC, GPI) on a simulator (kinematic, MuJoCo) and a scenario, and measure it.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
+    sub.required = True
+    for module in COMMANDS:
+        importlib.import_module(module).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as exc:
+        print(f"tracking {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"tracking {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,82 @@
+"""``tracking run`` and ``tracking scenarios``."""
+
+from __future__ import annotations
+
+import argparse
+
+from tracking.cli import check_outputs, parse_sets, write_json_atomic
+from tracking.controllers import CONTROLLERS, make_controller
+from tracking.errors import UserError
+from tracking.scenario import builtin_names, load_scenario
+from tracking.sim import SIMULATORS, make_simulator
+
+
+def add_problem_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments every command that runs the problem shares."""
+    p.add_argument("--scenario", default="lissajous", metavar="NAME|PATH",
+                   help="a built-in scenario name (see `tracking scenarios`) or a TOML file "
+                   "(default: lissajous, the report's problem)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value or an option by dotted key, e.g. "
+                   "--set cost.Q=5 --set cec.horizon=15 (repeatable)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run one tracking experiment and report its metrics",
+                       description="Run one controller on one simulator and scenario; print a "
+                       "summary and optionally write the result JSON and a plot.")
+    p.add_argument("--controller", default="baseline", choices=sorted(CONTROLLERS),
+                   help="the controller (default: baseline)")
+    p.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
+                   help="the plant (default: kinematic)")
+    add_problem_arguments(p)
+    p.add_argument("--seed", type=int, default=0, help="seed of the motion noise (default: 0)")
+    p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
+                   help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
+    p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
+    p.add_argument("--plot", metavar="PATH", help="write a figure of the run (PNG, PDF, SVG)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios",
+                       description="List the built-in scenarios with their reference and arena.")
+    s.set_defaults(func=cmd_scenarios)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from tracking.run import run
+
+    check_outputs({"--json": args.json, "--plot": args.plot}, args.force)
+    if args.plot and not args.plot.lower().endswith((".png", ".pdf", ".svg")):
+        raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
+    scenario_sets, option_sets = parse_sets(args.set)
+    scenario = load_scenario(args.scenario, scenario_sets)
+    controller = make_controller(args.controller, option_sets.get(args.controller))
+    simulator = make_simulator(args.sim, scenario, noise=args.noise,
+                               options=option_sets.get(args.sim))
+    try:
+        result = run(scenario, simulator, controller, seed=args.seed,
+                     record_plans=False, progress=args.progress)
+    finally:
+        simulator.close()
+    if not args.quiet:
+        print(result.summary())
+    if args.json:
+        write_json_atomic(args.json, result.to_json())
+    if args.plot:
+        from tracking.plot import plot_run
+
+        plot_run(result, args.plot)
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    for name in builtin_names():
+        sc = load_scenario(name)
+        ref = sc.reference
+        period = ref.period_steps
+        print(f"{name:12s} {ref.kind:10s} {sc.steps:4d} steps of {sc.dt:g} s, "
+              f"period {period if period else '-'} steps, {len(sc.arena.obstacles)} obstacles")
+    return 0

@@ -1,0 +1,32 @@
+"""Controllers, by name. Each kind is one module; the registry imports it when asked."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from tracking.controllers.base import Controller
+from tracking.errors import UserError
+from tracking.options import build_options
+
+CONTROLLERS: dict[str, str] = {
+    "baseline": "tracking.controllers.baseline:BaselineController",
+}
+
+
+def controller_class(name: str) -> type[Controller]:
+    if name not in CONTROLLERS:
+        raise UserError(
+            f"--controller: unknown controller {name!r} (choose from {', '.join(CONTROLLERS)})"
+        )
+    module, _, attr = CONTROLLERS[name].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def make_controller(name: str, options: dict[str, Any] | None = None) -> Controller:
+    """Build controller ``name``; ``options`` are its ``--set name.KEY`` values."""
+    cls = controller_class(name)
+    return cls(build_options(cls.Options, name, options))
+
+
+__all__ = ["CONTROLLERS", "Controller", "controller_class", "make_controller"]

@@ -1,0 +1,49 @@
+"""The controller interface: one run loop drives any implementation."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tracking.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """For controllers without options."""
+
+
+class Controller(ABC):
+    """A feedback policy. ``reset(scenario)`` prepares it for a run (build solvers, load
+    tables); ``act(k, state)`` returns ``(v, ω)`` inside the scenario's control ranges for
+    step ``k`` and the measured state ``(px, py, θ)``.
+
+    ``solver_failures`` counts calls that fell back to a safe control. ``plan()`` gives the
+    predicted positions over the horizon (N, 2) for plots and videos, or None.
+    """
+
+    name: ClassVar[str]
+    Options: ClassVar[type] = NoOptions
+
+    def __init__(self, options: Any = None):
+        self.options = options if options is not None else self.Options()
+        self.solver_failures = 0
+        self.scenario: Scenario | None = None
+
+    def reset(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.solver_failures = 0
+
+    @abstractmethod
+    def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        """The control ``(v, ω)`` to apply at step ``k`` from ``state``."""
+
+    def plan(self) -> np.ndarray | None:
+        return None
+
+    def info(self) -> dict[str, Any]:
+        """Extra figures for the result file (solver statistics and the like)."""
+        return {}

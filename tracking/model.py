@@ -1,0 +1,102 @@
+"""The robot's dynamics and the tracking cost, written once.
+
+Every function here works on numpy arrays (any leading batch shape, the state or
+control on the last axis) and on CasADi symbols (column vectors), so the kinematic
+simulator, the CEC controller and the GPI solver all use this one definition.
+
+State ``x = (px, py, θ)``, control ``u = (v, ω)``, error ``e = (p - r, θ - α)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+try:  # CasADi is a declared dependency; the import is guarded only to keep numpy use light.
+    import casadi as _ca
+
+    _CASADI_TYPES: tuple[type, ...] = (_ca.SX, _ca.MX, _ca.DM)
+except ImportError:  # pragma: no cover
+    _ca = None
+    _CASADI_TYPES = ()
+
+
+def _is_symbolic(*xs: Any) -> bool:
+    return any(isinstance(x, _CASADI_TYPES) for x in xs)
+
+
+def _lib(*xs: Any):
+    """The math namespace (numpy or casadi) that fits the arguments."""
+    return _ca if _is_symbolic(*xs) else np
+
+
+def _split(x: Any, n: int) -> tuple:
+    if _is_symbolic(x):
+        return tuple(x[i] for i in range(n))
+    x = np.asarray(x, dtype=float)
+    return tuple(x[..., i] for i in range(n))
+
+
+def _join(*parts: Any):
+    if _is_symbolic(*parts):
+        return _ca.vertcat(*parts)
+    return np.stack(np.broadcast_arrays(*parts), axis=-1)
+
+
+def wrap_angle(a: Any):
+    """Wrap angles to [-π, π)."""
+    if _is_symbolic(a):
+        return _ca.atan2(_ca.sin(a), _ca.cos(a))
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def unicycle_step(x: Any, u: Any, dt: float, w: Any = None):
+    """f(x, u, w): one Euler step of the differential-drive kinematics, plus noise ``w``.
+
+    x_{t+1} = x_t + dt·[cos θ·v, sin θ·v, ω] + w   (the report's equation, θ not wrapped).
+    """
+    px, py, th = _split(x, 3)
+    v, om = _split(u, 2)
+    m = _lib(th, v, om)
+    nxt = _join(px + dt * m.cos(th) * v, py + dt * m.sin(th) * v, th + dt * om)
+    return nxt if w is None else nxt + w
+
+
+def error_step(e: Any, u: Any, ref: Any, ref_next: Any, dt: float, w: Any = None):
+    """g(t, e, u, w): the error dynamics, derived from ``unicycle_step`` (not a second copy).
+
+    e_{t+1} = e_t + dt·[cos(θ̃+α_t)·v, sin(θ̃+α_t)·v, ω] + (ref_t - ref_{t+1}) + w,
+    where ``ref = (r_t, α_t)`` and ``ref_next = (r_{t+1}, α_{t+1})``. Headings are not
+    wrapped, so pass unwrapped reference headings along a window.
+    """
+    return unicycle_step(e + ref, u, dt, w) - ref_next
+
+
+def position_cost(e: Any, Q: Any):
+    """p̃ᵀ Q p̃ for a 2×2 matrix ``Q`` given as nested numbers or an array."""
+    ex, ey = _split(e, 2)
+    Q = np.asarray(Q, dtype=float)
+    return Q[0, 0] * ex * ex + (Q[0, 1] + Q[1, 0]) * ex * ey + Q[1, 1] * ey * ey
+
+
+def heading_cost(e: Any, q: float):
+    """q·(1 - cos θ̃)²: zero at θ̃ = 0, invariant to 2π, largest facing backwards."""
+    th = _split(e, 3)[2]
+    m = _lib(th)
+    return q * (1.0 - m.cos(th)) ** 2
+
+
+def control_cost(u: Any, R: Any):
+    """uᵀ R u."""
+    return position_cost(u, R)
+
+
+def terminal_cost(e: Any, Q: Any, q: float):
+    """The report's terminal cost: p̃ᵀQp̃ + q(1 - cos θ̃)²."""
+    return position_cost(e, Q) + heading_cost(e, q)
+
+
+def stage_cost(e: Any, u: Any, Q: Any, q: float, R: Any):
+    """The report's stage cost: p̃ᵀQp̃ + q(1 - cos θ̃)² + uᵀRu."""
+    return terminal_cost(e, Q, q) + control_cost(u, R)

@@ -1,0 +1,33 @@
+"""Simulators, by name. Each kind is one module; the registry imports it when asked."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from tracking.errors import UserError
+from tracking.options import build_options
+from tracking.scenario import Scenario
+from tracking.sim.base import Simulator
+
+SIMULATORS: dict[str, str] = {
+    "kinematic": "tracking.sim.kinematic:KinematicSimulator",
+}
+
+
+def simulator_class(name: str) -> type[Simulator]:
+    if name not in SIMULATORS:
+        raise UserError(f"--sim: unknown simulator {name!r} (choose from {', '.join(SIMULATORS)})")
+    module, _, attr = SIMULATORS[name].partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def make_simulator(
+    name: str, scenario: Scenario, noise: bool = True, options: dict[str, Any] | None = None
+) -> Simulator:
+    """Build simulator ``name`` for ``scenario``; ``options`` are its ``--set name.KEY`` values."""
+    cls = simulator_class(name)
+    return cls(scenario, noise=noise, options=build_options(cls.Options, name, options))
+
+
+__all__ = ["SIMULATORS", "Simulator", "make_simulator", "simulator_class"]

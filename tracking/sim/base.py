@@ -1,0 +1,54 @@
+"""The simulator interface: one run loop drives any implementation."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tracking.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class NoOptions:
+    """For implementations without options."""
+
+
+class Simulator(ABC):
+    """A plant: ``reset(seed)`` gives the start state, ``step(u)`` advances one control
+    period ``scenario.dt`` and gives the new state ``(px, py, θ)``, θ wrapped to [-π, π).
+
+    After each ``step``, ``collided`` says whether the robot touched an obstacle or a wall
+    during that step. Noise, when on, comes from a numpy Generator seeded in ``reset``, so
+    one seed gives one run, bit for bit.
+    """
+
+    name: ClassVar[str]
+    Options: ClassVar[type] = NoOptions
+
+    def __init__(self, scenario: Scenario, noise: bool = True, options: Any = None):
+        self.scenario = scenario
+        self.noise = noise
+        self.options = options if options is not None else self.Options()
+        self.collided = False
+        self.rng = np.random.default_rng(0)
+
+    @abstractmethod
+    def reset(self, seed: int = 0) -> np.ndarray:
+        """Put the robot at the scenario's start and seed the noise."""
+
+    @abstractmethod
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply ``u = (v, ω)`` for one control period; return the new state."""
+
+    def sample_noise(self) -> np.ndarray:
+        """One draw of w ~ N(0, diag(σ)²), or zeros with noise off."""
+        sigma = np.asarray(self.scenario.noise.sigma)
+        if not self.noise:
+            return np.zeros(3)
+        return self.rng.normal(0.0, 1.0, 3) * sigma
+
+    def close(self) -> None:
+        """Release resources (renderers, models)."""
