@@ -362,7 +362,8 @@ class _Reader:
         for i, o in enumerate(v):
             if (not isinstance(o, list) or len(o) != 3
                     or not all(_is_number(x) and math.isfinite(x) for x in o)):
-                self.fail("arena", "obstacles", f"entry {i + 1} must be [cx, cy, radius], got {o!r}")
+                self.fail("arena", "obstacles",
+                          f"entry {i + 1} must be [cx, cy, radius], got {o!r}")
             if o[2] <= 0:
                 self.fail("arena", "obstacles", f"entry {i + 1} radius must be > 0, got {o[2]}")
             out.append(tuple(float(x) for x in o))

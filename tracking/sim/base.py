@@ -50,5 +50,5 @@ class Simulator(ABC):
             return np.zeros(3)
         return self.rng.normal(0.0, 1.0, 3) * sigma
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - an optional hook, not abstract
         """Release resources (renderers, models)."""
