@@ -1,0 +1,41 @@
+"""Shared fixtures: scenario files on disk and the CLI run in-process."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture
+def write_scenario(tmp_path: Path):
+    """Write a TOML scenario file (and optionally a CSV next to it); return its path."""
+
+    def write(text: str, name: str = "scen.toml", csv: str | None = None,
+              csv_name: str = "ref.csv") -> Path:
+        if csv is not None:
+            (tmp_path / csv_name).write_text(csv)
+        path = tmp_path / name
+        path.write_text(text)
+        return path
+
+    return write
+
+
+@pytest.fixture
+def cli(capsys):
+    """Run ``tracking ARGS`` in-process; return (exit code, stdout, stderr)."""
+    from tracking.cli import main
+
+    def call(*args: str) -> tuple[int, str, str]:
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse's own exits
+            code = exc.code if isinstance(exc.code, int) else 1
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    return call
