@@ -1,0 +1,85 @@
+"""Parameter sweeps and Monte Carlo over seeds, locally or on a Ray cluster."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from tracking.sweep.spec import SweepSpec, Task, parse_grid, parse_names, parse_seeds
+from tracking.sweep.store import SweepStore, aggregate, read_rows
+
+__all__ = ["SweepSpec", "SweepStore", "Task", "aggregate", "parse_grid", "parse_names",
+           "parse_seeds", "read_rows", "run_sweep", "validate"]
+
+
+def validate(spec: SweepSpec) -> None:
+    """Check every configuration's scenario and options before any run starts, so a typo
+    is one clear error now rather than a column of failed rows later."""
+    from tracking.cli import parse_sets
+    from tracking.controllers import controller_class
+    from tracking.options import build_options
+    from tracking.scenario import load_scenario
+    from tracking.sim import simulator_class
+
+    seen = set()
+    for task in spec.tasks():
+        if (task.controller, task.sim, task.settings) in seen:
+            continue
+        seen.add((task.controller, task.sim, task.settings))
+        scenario_sets, option_sets = parse_sets(task.set_items())
+        load_scenario(task.scenario, scenario_sets)
+        c = controller_class(task.controller)
+        build_options(c.Options, task.controller, option_sets.get(task.controller))
+        s = simulator_class(task.sim)
+        build_options(s.Options, task.sim, option_sets.get(task.sim))
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    resume: bool = False,
+    retry_failed: bool = False,
+    progress: bool = True,
+) -> SweepStore:
+    """Run every task of ``spec`` not already in ``out_dir``, appending rows as they
+    finish, then write the aggregates. Returns the store with all rows."""
+    from tracking.sweep.execute import run_local, run_ray
+
+    validate(spec)
+    workers = workers or os.cpu_count() or 1
+    store = SweepStore(out_dir, spec)
+    store.open(resume=resume, retry_failed=retry_failed)
+    tasks = store.pending(spec.tasks())
+    bar: Any = None
+    if progress and tasks:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(spec.tasks()), initial=len(spec.tasks()) - len(tasks),
+                   unit="run", desc="sweep", smoothing=0.1)
+
+    def on_row(row: dict[str, Any]) -> None:
+        store.append(row)
+        if bar is not None:
+            failed = sum(r.get("status") != "ok" for r in store.rows.values())
+            bar.set_postfix(failed=failed, refresh=False)
+            bar.update(1)
+
+    try:
+        if backend == "local":
+            run_local(tasks, workers, on_row)
+        elif backend == "ray":
+            run_ray(tasks, workers, address, on_row)
+        else:
+            from tracking.errors import UserError
+
+            raise UserError(f"--backend: unknown backend {backend!r} (local, ray)")
+    finally:
+        if bar is not None:
+            bar.close()
+        store.write_aggregate()
+    return store
