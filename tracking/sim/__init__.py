@@ -12,6 +12,7 @@ from tracking.sim.base import Simulator
 
 SIMULATORS: dict[str, str] = {
     "kinematic": "tracking.sim.kinematic:KinematicSimulator",
+    "mujoco": "tracking.sim.mujoco_sim:MujocoSimulator",
 }
 
 
