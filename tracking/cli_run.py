@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
     p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
     p.add_argument("--plot", metavar="PATH", help="write a figure of the run (PNG, PDF, SVG)")
+    p.add_argument("--video", metavar="PATH", help="write an MP4 of the run, rendered offscreen "
+                   "in MuJoCo (options: --set video.camera=top|overview|follow, video.width, "
+                   "video.height, video.fps, video.speed)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
@@ -48,7 +51,9 @@ def register(sub) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from tracking.run import run
 
-    check_outputs({"--json": args.json, "--plot": args.plot}, args.force)
+    check_outputs({"--json": args.json, "--plot": args.plot, "--video": args.video}, args.force)
+    if args.video and not args.video.lower().endswith(".mp4"):
+        raise UserError(f"--video {args.video}: use a .mp4 file name")
     if args.plot and not args.plot.lower().endswith((".png", ".pdf", ".svg")):
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
@@ -56,10 +61,21 @@ def cmd_run(args: argparse.Namespace) -> int:
     controller = make_controller(args.controller, option_sets.get(args.controller))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))
+    recorder, observers = None, []
     try:
-        result = run(scenario, simulator, controller, seed=args.seed,
+        if args.video:
+            from tracking.options import build_options
+            from tracking.render import VideoOptions, open_video
+
+            video_options = build_options(VideoOptions, "video", option_sets.get("video"))
+            recorder, observers = open_video(args.video, scenario, simulator, video_options)
+        result = run(scenario, simulator, controller, seed=args.seed, observers=observers,
                      record_plans=False, progress=args.progress)
+        if recorder is not None:
+            recorder.finish()
     finally:
+        if recorder is not None:
+            recorder.close()
         simulator.close()
     if not args.quiet:
         print(result.summary())
