@@ -29,9 +29,9 @@ def register(sub) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from tracking._mujoco import mujoco
     from tracking.controllers import make_controller
     from tracking.errors import UserError
-    from tracking._mujoco import mujoco
     from tracking.render import VideoOptions, VideoRecorder
     from tracking.run import run
     from tracking.scenario import load_scenario

@@ -59,7 +59,8 @@ class MujocoSimulator(Simulator):
     name = "mujoco"
     Options = MujocoOptions
 
-    def __init__(self, scenario: Scenario, noise: bool = True, options: MujocoOptions | None = None):
+    def __init__(self, scenario: Scenario, noise: bool = True,
+                 options: MujocoOptions | None = None):
         super().__init__(scenario, noise, options)
         self.model = build_model(scenario)
         if self.options.timestep is not None:
