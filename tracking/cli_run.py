@@ -57,6 +57,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.plot and not args.plot.lower().endswith((".png", ".pdf", ".svg")):
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
+    video_options = None
+    if args.video:
+        from tracking.options import build_options
+        from tracking.render import VideoOptions
+
+        video_options = build_options(VideoOptions, "video", option_sets.get("video"))
     scenario = load_scenario(args.scenario, scenario_sets)
     controller = make_controller(args.controller, option_sets.get(args.controller))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
@@ -64,10 +70,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     recorder, observers = None, []
     try:
         if args.video:
-            from tracking.options import build_options
-            from tracking.render import VideoOptions, open_video
+            from tracking.render import open_video
 
-            video_options = build_options(VideoOptions, "video", option_sets.get("video"))
             recorder, observers = open_video(args.video, scenario, simulator, video_options)
         result = run(scenario, simulator, controller, seed=args.seed, observers=observers,
                      record_plans=False, progress=args.progress)

@@ -49,6 +49,8 @@ class VideoOptions:
     msaa: int = 0  # multisample anti-aliasing samples (0, 2, 4, 8): smoother, ~2x slower at 4
 
     def __post_init__(self):
+        if self.camera not in CAMERAS:
+            raise OptionError("camera", f"must be one of {', '.join(CAMERAS)}, got {self.camera!r}")
         for key in ("width", "height"):
             v = getattr(self, key)
             if not 16 <= v <= 4096 or v % 2:

@@ -1,0 +1,146 @@
+"""Offscreen videos: real EGL/OSMesa rendering, real H.264 files read back."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from tracking._mujoco import mujoco
+from tracking.cli import main
+from tracking.errors import OptionError
+from tracking.render import VideoOptions, VideoRecorder
+from tracking.scenario import load_scenario
+
+SMALL = ["--set", "video.width=320", "--set", "video.height=240"]
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _blue_pixels(frame):
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    return int(np.count_nonzero((b > 170) & (r < 120) & (g < 150)))
+
+
+def _orange_pixels(frame):
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    return int(np.count_nonzero((r > 200) & (g > 80) & (g < 170) & (b < 80)))
+
+
+def test_mujoco_run_writes_result_and_a_video_with_the_expected_frames(tmp_path, capsys):
+    out_json, out_mp4 = tmp_path / "r.json", tmp_path / "v.mp4"
+    code = main(["run", "--sim", "mujoco", "--controller", "baseline", "--json", str(out_json),
+                 "--video", str(out_mp4), *SMALL, "--set", "video.fps=10",
+                 "--set", "video.speed=8"])
+    assert code == 0
+    result = json.loads(out_json.read_text())
+    assert result["sim"] == "mujoco" and result["steps"] == 240
+    frames = iio.imread(out_mp4)
+    expected = VideoOptions(fps=10, speed=8).frame_count(120.0)
+    assert expected == 151
+    assert frames.shape == (expected, 240, 320, 3)
+    assert frames.std() > 20  # not blank
+    assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 1  # it moves
+    assert _blue_pixels(frames[0]) > 200  # the reference path
+    assert _orange_pixels(frames[-1]) > _orange_pixels(frames[0]) + 100  # the trail grew
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+def test_kinematic_run_is_filmed_by_replaying_its_poses(tmp_path):
+    out = tmp_path / "k.mp4"
+    code = main(["run", "--sim", "kinematic", "--video", str(out), *SMALL,
+                 "--set", "time.duration=20", "--set", "video.fps=5", "--set", "video.speed=2",
+                 "--quiet"])
+    assert code == 0
+    frames = iio.imread(out)
+    assert len(frames) == VideoOptions(fps=5, speed=2).frame_count(20.0) == 51
+    assert np.abs(frames[-1].astype(int) - frames[0].astype(int)).mean() > 1
+
+
+def test_video_is_not_overwritten_without_force(tmp_path, capsys):
+    out = tmp_path / "v.mp4"
+    out.write_bytes(b"precious")
+    assert main(["run", "--video", str(out), "--quiet"]) == 2
+    assert "file exists" in capsys.readouterr().err
+    assert out.read_bytes() == b"precious"
+
+
+def test_video_needs_an_mp4_name(tmp_path, capsys):
+    assert main(["run", "--video", str(tmp_path / "v.avi")]) == 2
+    assert ".mp4" in capsys.readouterr().err
+
+
+def test_bad_video_option_is_one_line_naming_the_key(tmp_path, capsys):
+    assert main(["run", "--video", str(tmp_path / "v.mp4"), "--set", "video.width=641"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "video.width" in err[0]
+    assert not (tmp_path / "v.mp4").exists()
+    with pytest.raises(OptionError):
+        VideoOptions(camera="side")  # type: ignore[arg-type]
+
+
+def test_broken_gl_backend_is_one_clear_line(tmp_path):
+    env = {**os.environ, "MUJOCO_GL": "no-such-backend"}
+    proc = subprocess.run(
+        [sys.executable, "-m", "tracking", "run", "--sim", "mujoco", "--video",
+         str(tmp_path / "v.mp4")], cwd=REPO, env=env, capture_output=True, text=True,
+        timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    for word in ("MUJOCO_GL", "egl", "osmesa", "libosmesa6", "libegl1"):
+        assert word in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_unfinished_video_is_removed_and_renderer_released(tmp_path):
+    sc = load_scenario("lissajous")
+    path = tmp_path / "v.mp4"
+    rec = VideoRecorder(path, sc, VideoOptions(width=160, height=120))
+    data = mujoco.MjData(rec.model)
+    mujoco.mj_forward(rec.model, data)
+    rec.frame(data, 0.0)
+    rec.close()
+    assert rec.renderer is None
+    assert not path.exists() and not list(tmp_path.iterdir())
+    rec.close()  # closing twice is harmless
+
+
+def test_decorations_are_drawn_on_the_frame(tmp_path):
+    sc = load_scenario("lissajous")
+    shown = {}
+    for trail in (True, False):
+        with VideoRecorder(tmp_path / f"{trail}.mp4", sc,
+                           VideoOptions(width=320, height=240, trail=trail)) as rec:
+            data = mujoco.MjData(rec.model)
+            mujoco.mj_forward(rec.model, data)
+            shown[trail] = rec.frame(data, 0.0)
+    assert _blue_pixels(shown[True]) > 200
+    assert _blue_pixels(shown[False]) < 20
+
+
+@pytest.mark.parametrize("camera", ["overview", "follow"])
+def test_other_cameras_render_a_different_view(tmp_path, camera):
+    sc = load_scenario("lissajous")
+    frames = {}
+    for cam in ("top", camera):
+        with VideoRecorder(tmp_path / f"{cam}.mp4", sc,
+                           VideoOptions(width=160, height=120, camera=cam)) as rec:
+            data = mujoco.MjData(rec.model)
+            mujoco.mj_forward(rec.model, data)
+            frames[cam] = rec.frame(data, 0.0).astype(int)
+    assert frames[camera].std() > 10
+    assert np.abs(frames[camera] - frames["top"]).mean() > 5
+
+
+def test_bench_mujoco_prints_and_writes_its_figures(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    assert main(["bench", "mujoco", "--episodes", "1", "--frames", "5", "--width", "160",
+                 "--height", "120", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "real time" in text and "frames/s" in text
+    figures = json.loads(out.read_text())
+    assert figures["real_time_factor"] > 0 and figures["render"]["fps"] > 0
