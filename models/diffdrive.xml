@@ -47,9 +47,8 @@
       <default class="motor">
         <!-- Servo gain kv [N·m·s/rad]: wheel-speed time constant ~60 ms, so a command is
              reached within a few % by the end of a 0.5 s control step. ctrlrange [rad/s]
-             covers v = 1 m/s with ω = 1 rad/s. (A forcerange clamp is not used: with
-             implicitfast it stalls the servo.) -->
-        <velocity kv="0.1" ctrlrange="-35 35"/>
+             covers v = 1 m/s with ω = 1 rad/s; torque limited to 1 N·m a wheel. -->
+        <velocity kv="0.1" ctrlrange="-35 35" forcerange="-1 1"/>
       </default>
     </default>
   </default>

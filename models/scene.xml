@@ -18,11 +18,13 @@
   <default>
     <default class="arena">
       <geom contype="1" conaffinity="0" group="1"/>
+      <!-- Walls and obstacles are smooth (friction 0.2, by priority over the robot's 1.0):
+           a robot pushed against one slides along it instead of being pinned. -->
       <default class="wall">
-        <geom type="box" material="wall"/>
+        <geom type="box" material="wall" priority="1" friction="0.2 0.005 0.0001"/>
       </default>
       <default class="obstacle">
-        <geom type="cylinder" material="obstacle"/>
+        <geom type="cylinder" material="obstacle" priority="1" friction="0.2 0.005 0.0001"/>
       </default>
     </default>
   </default>

@@ -126,7 +126,8 @@ def test_three_obstacles_become_three_cylinders_at_their_places():
     for i, (x, y, r) in enumerate(obstacles):
         g = model.geom(obstacle_name(i))
         assert g.type == mujoco.mjtGeom.mjGEOM_CYLINDER
-        np.testing.assert_allclose(g.pos, [x, y, OBSTACLE_HEIGHT / 2])
+        np.testing.assert_allclose(g.pos[:2], [x, y])
+        assert g.pos[2] + g.size[1] == pytest.approx(OBSTACLE_HEIGHT)
         assert g.size[0] == pytest.approx(r)
     arena = [g for g in range(model.ngeom) if model.geom_bodyid[g] == 0]
     kinds = [model.geom_type[g] for g in arena]

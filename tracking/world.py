@@ -33,9 +33,13 @@ TOP_CAMERA = "top"
 OVERVIEW_CAMERA = "overview"
 FOLLOW_CAMERA = "follow"
 
-WALL_THICKNESS = 0.05  # [m]
+WALL_THICKNESS = 0.5  # [m]: thick, so that no noise jump can carry the robot through
 WALL_HEIGHT = 0.2  # [m]
 OBSTACLE_HEIGHT = 0.3  # [m]
+# Walls and obstacles reach this far below the floor [m]: a robot pushed into one (by the
+# injected noise) then always meets a side face, never the bottom face that would press
+# its wheels down through the floor.
+BURIED_DEPTH = 0.2
 COLLISION_GROUP = 3  # Menagerie habit: collision geoms in group 3, visual ones in group 2
 
 
@@ -58,21 +62,23 @@ def build_spec(scenario: Scenario, scene_xml: str | Path = SCENE_XML) -> mujoco.
     hx, hy = (xmax - xmin) / 2.0, (ymax - ymin) / 2.0
     world = spec.worldbody
 
-    t, h = WALL_THICKNESS / 2.0, WALL_HEIGHT / 2.0
+    t = WALL_THICKNESS / 2.0
+    h, z = (WALL_HEIGHT + BURIED_DEPTH) / 2.0, (WALL_HEIGHT - BURIED_DEPTH) / 2.0
     wall = spec.find_default("wall")
     walls = {
-        "wall_xmin": ([xmin - t, cy, h], [t, hy + 2 * t, h]),
-        "wall_xmax": ([xmax + t, cy, h], [t, hy + 2 * t, h]),
-        "wall_ymin": ([cx, ymin - t, h], [hx, t, h]),
-        "wall_ymax": ([cx, ymax + t, h], [hx, t, h]),
+        "wall_xmin": ([xmin - t, cy, z], [t, hy + 2 * t, h]),
+        "wall_xmax": ([xmax + t, cy, z], [t, hy + 2 * t, h]),
+        "wall_ymin": ([cx, ymin - t, z], [hx, t, h]),
+        "wall_ymax": ([cx, ymax + t, z], [hx, t, h]),
     }
     for name, (pos, size) in walls.items():
         world.add_geom(wall, name=name, pos=pos, size=size)
 
     obstacle = spec.find_default("obstacle")
     for i, (ox, oy, r) in enumerate(scenario.arena.obstacles):
-        world.add_geom(obstacle, name=obstacle_name(i), pos=[ox, oy, OBSTACLE_HEIGHT / 2.0],
-                       size=[r, OBSTACLE_HEIGHT / 2.0, 0.0])
+        world.add_geom(obstacle, name=obstacle_name(i),
+                       pos=[ox, oy, (OBSTACLE_HEIGHT - BURIED_DEPTH) / 2.0],
+                       size=[r, (OBSTACLE_HEIGHT + BURIED_DEPTH) / 2.0, 0.0])
 
     floor = spec.geom(FLOOR_GEOM)
     floor.pos = [cx, cy, 0.0]
