@@ -192,6 +192,7 @@ def test_footprint_radius_bounds_the_collision_geoms_and_is_small():
     wheel = model.geom("left_wheel_collision")
     assert r >= abs(model.body("left_wheel").pos[1]) + wheel.size[0] - 1e-12
     assert 0.05 < r <= 0.1
+    assert MujocoSimulator(load_scenario("lissajous")).footprint_radius == r
 
 
 def test_timestep_option_must_divide_the_control_period():

@@ -165,7 +165,7 @@ class VideoRecorder:
         if self._plan is not None and len(self._plan) > 1:
             plan = np.column_stack([self._plan[:, :2], np.full(len(self._plan), _LINE_Z)])
             self._polyline(scene, plan, _GREEN, 2.0)
-        self._add(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.05, 0.05, 0.05],
+        self._add(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.07, 0.07, 0.07],
                   [ref[0], ref[1], 0.05], _error_colour(error))
         # A heading arrow over the robot: the chassis is small in a top view of the arena.
         arrow = self._add(scene, mujoco.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], _ORANGE)
@@ -238,6 +238,9 @@ class VideoRecorder:
             raise RuntimeError("no frame was rendered")
         self._writer.close()
         self._writer = None
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self._tmp, 0o666 & ~umask)  # mkstemp made it private
         os.replace(self._tmp, self.path)
         self._tmp = None
         return self.path

@@ -29,7 +29,7 @@ from tracking.model import wrap_angle
 from tracking.scenario import Scenario
 from tracking.sim.base import Simulator
 from tracking.wheels import WheelGeometry
-from tracking.world import BASE_JOINT, WorldGeoms, build_model
+from tracking.world import BASE_JOINT, WorldGeoms, build_model, footprint_radius
 
 FrameHook = Callable[["MujocoSimulator"], None]
 
@@ -111,6 +111,13 @@ class MujocoSimulator(Simulator):
         return self.pose()
 
     # ------------------------------------------------------------------ the pieces
+
+    @property
+    def footprint_radius(self) -> float:
+        """Ground-plane radius [m] of the robot's collision geoms about the tracked point
+        (:func:`tracking.world.footprint_radius`): 0.098 m for models/diffdrive.xml. Pass it
+        as ``--set robot.radius=...`` to count clearance for the chassis, not a point."""
+        return footprint_radius(self.model)
 
     def pose(self) -> np.ndarray:
         """(x, y, θ) of the chassis frame (mid-axle), θ wrapped to [-π, π)."""
