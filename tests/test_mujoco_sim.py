@@ -213,3 +213,21 @@ def test_frame_hook_is_called_at_its_period():
         sim.step(np.array([0.3, 0.0]))
     assert len(times) == 11  # t = 0, 0.2, ..., 2.0
     np.testing.assert_allclose(times, np.arange(11) * 0.2, atol=sim.model.opt.timestep)
+
+
+def test_model_files_compile_on_their_own_and_the_world_round_trips_to_xml():
+    from tracking.world import MODELS_DIR, build_spec
+
+    robot = mujoco.MjModel.from_xml_path(str(MODELS_DIR / "diffdrive.xml"))
+    scene = mujoco.MjModel.from_xml_path(str(MODELS_DIR / "scene.xml"))
+    assert robot.nu == scene.nu == 2
+    for m in (robot, scene):  # every body, joint, geom, actuator and camera is named
+        for kind, n in ((mujoco.mjtObj.mjOBJ_BODY, m.nbody), (mujoco.mjtObj.mjOBJ_JOINT, m.njnt),
+                        (mujoco.mjtObj.mjOBJ_GEOM, m.ngeom),
+                        (mujoco.mjtObj.mjOBJ_ACTUATOR, m.nu), (mujoco.mjtObj.mjOBJ_CAMERA, m.ncam)):
+            start = 1 if kind == mujoco.mjtObj.mjOBJ_BODY else 0  # the world body
+            assert all(mujoco.mj_id2name(m, kind, i) for i in range(start, n))
+    sc = load_scenario("lissajous")
+    xml = build_spec(sc).to_xml()
+    again = mujoco.MjModel.from_xml_string(xml)
+    assert again.ngeom == build_model(sc).ngeom
