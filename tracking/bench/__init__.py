@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 
 BENCHES: list[str] = [
+    "tracking.bench.mujoco",
     "tracking.bench.sweep",
 ]
 
