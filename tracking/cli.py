@@ -17,6 +17,7 @@ from tracking.errors import UserError
 # Modules with a ``register(subparsers)`` function, in the order of ``tracking --help``.
 COMMANDS: list[str] = [
     "tracking.cli_run",
+    "tracking.cli_gpi",
     "tracking.bench",
 ]
 

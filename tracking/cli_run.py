@@ -35,6 +35,8 @@ def register(sub) -> None:
                    help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
     p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
     p.add_argument("--plot", metavar="PATH", help="write a figure of the run (PNG, PDF, SVG)")
+    p.add_argument("--policy", metavar="PATH", help="a policy file from `tracking gpi solve` "
+                   "for --controller gpi (default: solve, or reuse the cached solve)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
@@ -53,6 +55,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
     scenario = load_scenario(args.scenario, scenario_sets)
+    if args.policy is not None:
+        if args.controller != "gpi":
+            raise UserError("--policy: only for --controller gpi")
+        option_sets.setdefault("gpi", {})["policy"] = args.policy
     controller = make_controller(args.controller, option_sets.get(args.controller))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))

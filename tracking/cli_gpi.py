@@ -1,0 +1,65 @@
+"""``tracking gpi solve``: solve the GPI problem offline and write a policy file."""
+
+from __future__ import annotations
+
+import argparse
+import resource
+
+from tracking.cli import check_outputs, parse_sets
+from tracking.cli_run import add_problem_arguments
+from tracking.errors import UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("gpi", help="solve the GPI controller's problem offline",
+                       description="Generalized policy iteration on the discretised "
+                       "(time, error) space: solve once, reuse with "
+                       "`tracking run --controller gpi --policy FILE`.")
+    gsub = p.add_subparsers(dest="gpi_command", metavar="ACTION", parser_class=type(p))
+    gsub.required = True
+    s = gsub.add_parser("solve", help="solve and write a policy file (.npz)",
+                        description="Solve the scenario's stochastic tracking problem by GPI "
+                        "and write the grid, value function, policy, options and scenario "
+                        "fingerprint to a .npz file. Grid options: --set gpi.KEY=VALUE.")
+    add_problem_arguments(s)
+    s.add_argument("--out", required=True, metavar="PATH", help="the policy file to write")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    s.set_defaults(func=cmd_solve)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from tracking.gpi import solve_policy, tqdm_progress
+    from tracking.gpi.options import GPIOptions
+    from tracking.gpi.policy_file import save_policy
+    from tracking.gpi.problem import describe_problem
+    from tracking.options import build_options
+    from tracking.scenario import load_scenario
+
+    if not args.out.endswith(".npz"):
+        raise UserError(f"--out {args.out}: a policy file name must end in .npz")
+    check_outputs({"--out": args.out}, args.force)
+    scenario_sets, option_sets = parse_sets(args.set)
+    unknown = sorted(set(option_sets) - {"gpi"})
+    if unknown:
+        raise UserError(f"--set {unknown[0]}.*: `gpi solve` takes only scenario values and "
+                        "gpi.* options")
+    scenario = load_scenario(args.scenario, scenario_sets)
+    options = build_options(GPIOptions, "gpi", option_sets.get("gpi"))
+    callback, bar = tqdm_progress(disable=True if args.quiet else None)
+    try:
+        data, sol, problem = solve_policy(scenario, options, callback)
+    finally:
+        bar.close()
+    save_policy(args.out, data)
+    if not args.quiet:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        print(f"gpi solve: {scenario.name} (fingerprint {scenario.fingerprint()})")
+        print(f"grid: {describe_problem(problem)}")
+        print(f"{'converged' if sol.converged else 'NOT converged'}: {sol.stop_reason}; "
+              f"{sol.iterations} improvement steps, {sol.eval_sweeps} evaluation sweeps")
+        print(f"residuals: {', '.join(f'{r:.3g}' for r in sol.residuals)}")
+        print(f"solve time: {sol.solve_time_s:.1f} s   peak memory (process RSS): "
+              f"{peak:.2f} GB")
+        print(f"wrote {args.out}")
+    return 0

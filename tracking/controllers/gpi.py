@@ -1,0 +1,131 @@
+"""The GPI controller: the stochastic problem solved offline, a cheap decision online.
+
+Online (``gpi.online``):
+
+* ``lookahead`` (default): a one-step look-ahead on the solved value function,
+  ``u = argmin_u ℓ(e, u) + γ·E[V_{t+1}(g(t, e, u, w))]`` over a finer control grid
+  (``lookahead_v`` × ``lookahead_w``) with the exact Gaussian expectation of the
+  interpolated value (the same weights as the solver). It uses the measured error itself,
+  not its nearest node, and controls between the solver's ones.
+* ``policy``: the stored greedy control of the nearest grid node, for comparison.
+
+When the error is off the grid for every control (lost), it falls back to steering at the
+reference point and counts a solver failure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracking.controllers.base import Controller
+from tracking.gpi import obtain_policy
+from tracking.gpi.grid import (
+    band_width,
+    dense_from_periodic,
+    hat_gauss_band,
+    hat_gauss_periodic,
+)
+from tracking.gpi.options import GPIOptions
+from tracking.model import control_cost, error_step, wrap_angle
+from tracking.scenario import Scenario
+
+
+class GPIController(Controller):
+    """Generalized policy iteration on the discretised (time, error) space; see
+    :mod:`tracking.gpi` for the solver and :class:`GPIOptions` for the grid."""
+
+    name = "gpi"
+    Options = GPIOptions
+
+    def reset(self, scenario: Scenario) -> None:
+        super().reset(scenario)
+        data, opts, source = obtain_policy(scenario, self.options)
+        self.data, self.effective, self.source = data, opts, source
+        g = data.grid
+        sigma = np.asarray(scenario.noise.sigma, dtype=float)
+        self.sigma = sigma
+        nb = opts.noise_band
+        self.bands = (band_width(g.x, sigma[0], nb), band_width(g.y, sigma[1], nb),
+                      band_width(g.theta, sigma[2], nb, periodic=True))
+        self.refs = scenario.reference.sample(np.arange(scenario.steps + 1))
+        vf = np.linspace(*scenario.robot.v_range, self.options.lookahead_v)
+        wf = np.linspace(*scenario.robot.w_range, self.options.lookahead_w)
+        self.U = np.stack(np.meshgrid(vf, wf, indexing="ij"), axis=-1)
+        self.u_cost = control_cost(self.U, scenario.cost.R_matrix)
+        self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
+        self.fallbacks = 0
+
+    def _slice(self, k: int) -> int:
+        T = self.data.grid.period
+        return k % T if self.data.grid.periodic else min(k, T - 1)
+
+    def _next(self, t: int) -> tuple[np.ndarray, float]:
+        g, d = self.data.grid, self.data
+        if t + 1 < g.period:
+            return d.values[t + 1], float(d.far_value[t + 1])
+        if g.periodic:
+            return d.values[0], float(d.far_value[t + 1])
+        return d.terminal_value, float(d.far_value[t + 1])
+
+    def error(self, k: int, state: np.ndarray) -> np.ndarray:
+        ref = self.refs[k]
+        return np.array([state[0] - ref[0], state[1] - ref[1], wrap_angle(state[2] - ref[2])])
+
+    def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        e = self.error(k, state)
+        t = self._slice(k)
+        if self.options.online == "policy":
+            return self._stored(t, e, k, state)
+        return self._lookahead(t, e, k, state)
+
+    def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
+        g = self.data.grid
+        bx, by, bth = self.bands
+        nb = self.effective.noise_band
+        Vn, vfar = self._next(t)
+        ref, ref_next = self.refs[k], self.refs[k + 1].copy()
+        ref_next[2] = ref[2] + wrap_angle(ref_next[2] - ref[2])
+        d = error_step(e, self.U, ref, ref_next, self.scenario.dt)  # (nv, nw, 3)
+        sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
+        sy, wy, oy = hat_gauss_band(g.y, d[:, 0, 1], self.sigma[1], by, nb)
+        ith, wth = hat_gauss_periodic(g.theta, d[0, :, 2], self.sigma[2], bth, nb)
+        stay = (1.0 - ox) * (1.0 - oy)
+        if stay.max() < 1e-9:
+            return self._fallback(k, state)
+        ia = sx[:, None, None] + np.arange(bx)[None, :, None]
+        ib = sy[:, None, None] + np.arange(by)[None, None, :]
+        G = Vn[ia, ib]  # (nv, bx, by, nθ)
+        H = np.einsum("vabc,va,vb->vc", G, wx, wy)
+        EV = H @ dense_from_periodic(ith, wth, len(g.theta)).T + ((1.0 - stay) * vfar)[:, None]
+        J = self.u_cost + self.scenario.cost.gamma * EV
+        i = int(np.argmin(J))
+        return self.U.reshape(-1, 2)[i].copy()
+
+    def _stored(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
+        g = self.data.grid
+        if not (g.x[0] <= e[0] <= g.x[-1] and g.y[0] <= e[1] <= g.y[-1]):
+            return self._fallback(k, state)
+        i = int(np.argmin(np.abs(g.x - e[0])))
+        j = int(np.argmin(np.abs(g.y - e[1])))
+        kk = int(np.argmin(np.abs(wrap_angle(g.theta - e[2]))))
+        return self.grid_controls[int(self.data.policy[t, i, j, kk])].copy()
+
+    def _fallback(self, k: int, state: np.ndarray) -> np.ndarray:
+        """Off the grid: steer at the reference point (and count it)."""
+        self.solver_failures += 1
+        ref = self.refs[k]
+        dx, dy = ref[0] - state[0], ref[1] - state[1]
+        w = wrap_angle(np.arctan2(dy, dx) - state[2])
+        v = np.hypot(dx, dy) * max(np.cos(w), 0.0)
+        sc = self.scenario
+        return np.clip(np.array([v, w]), sc.robot.u_min, sc.robot.u_max)
+
+    def info(self) -> dict:
+        g = self.data.grid
+        inf = self.data.info
+        return {"gpi": {
+            "policy_source": self.source, "online": self.options.online,
+            "grid": g.describe(), "n_states": g.n_states, "n_controls": g.n_controls,
+            "iterations": inf.get("iterations"), "residual": inf.get("residual"),
+            "solve_time_s": inf.get("solve_time_s"),
+        }}
