@@ -125,7 +125,7 @@ def test_small_grid_tracks_the_default_scenario_without_collisions(small_policy)
         ctrl = make_controller("gpi", {"policy": str(path)})
         r = run(scenario, make_simulator("kinematic", scenario, noise=True), ctrl, seed=seed)
         assert r.metrics["collisions"] == 0
-        assert r.metrics["tracking_error"] < 75.0  # the baseline scores ~280
+        assert r.metrics["tracking_error"] < 65.0  # measured 56.7-59.6; the baseline ~380
         assert r.metrics["solver_failures"] == 0
 
 

@@ -59,7 +59,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(f"{'converged' if sol.converged else 'NOT converged'}: {sol.stop_reason}; "
               f"{sol.iterations} improvement steps, {sol.eval_sweeps} evaluation sweeps")
         print(f"residuals: {', '.join(f'{r:.3g}' for r in sol.residuals)}")
-        print(f"solve time: {sol.solve_time_s:.1f} s   peak memory (process RSS): "
+        print(f"solve time: {data.info['total_time_s']:.1f} s (building the problem "
+              f"{data.info['build_time_s']:.1f} s, iterating {sol.solve_time_s:.1f} s)   "
+              f"peak memory (process RSS): "
               f"{peak:.2f} GB")
         print(f"wrote {args.out}")
     return 0

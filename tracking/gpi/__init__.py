@@ -9,6 +9,7 @@ the policy file and the cache.
 from __future__ import annotations
 
 import sys
+import time
 
 from tracking.gpi.options import GPIOptions
 from tracking.gpi.policy_file import (
@@ -26,9 +27,13 @@ from tracking.scenario import Scenario
 def solve_policy(scenario: Scenario, options: GPIOptions,
                  progress: Progress | None = None) -> tuple[PolicyData, Solution, Problem]:
     """Build and solve the problem; package the result as :class:`PolicyData`."""
+    start = time.perf_counter()
     problem = Problem(scenario, options)
+    build_s = time.perf_counter() - start
     sol = solve(problem, progress)
     info = sol.info()
+    info["build_time_s"] = build_s
+    info["total_time_s"] = time.perf_counter() - start
     info["memory_estimate_bytes"] = problem.memory_estimate
     info["n_states"] = problem.grid.n_states
     info["n_controls"] = problem.grid.n_controls

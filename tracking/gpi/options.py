@@ -42,8 +42,8 @@ class GPIOptions:
     n_w: int = 11
     noise_band: float = 3.0  # Gaussian spread truncated at ± this many σ per axis
     # --- safety and leaving the grid
-    margin: float = 0.03  # [m] clearance below which the collision penalty ramps up
-    collision_penalty: float = 500.0  # stage cost at zero clearance and below
+    margin: float = 0.0  # [m] clearance below which the collision penalty ramps up (0: a step)
+    collision_penalty: float = 200.0  # stage cost at zero clearance and below
     far_cost: float = 100.0  # stage cost per step in the absorbing "off the grid" state
     # --- generalized policy iteration
     method: Literal["gpi", "vi"] = "gpi"
