@@ -18,6 +18,7 @@ from tracking.errors import UserError
 COMMANDS: list[str] = [
     "tracking.cli_run",
     "tracking.cli_sweep",
+    "tracking.cli_gpi",
     "tracking.bench",
 ]
 

@@ -38,6 +38,8 @@ def register(sub) -> None:
     p.add_argument("--video", metavar="PATH", help="write an MP4 of the run, rendered offscreen "
                    "in MuJoCo (options: --set video.camera=top|overview|follow, video.width, "
                    "video.height, video.fps, video.speed)")
+    p.add_argument("--policy", metavar="PATH", help="a policy file from `tracking gpi solve` "
+                   "for --controller gpi (default: solve, or reuse the cached solve)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
@@ -64,6 +66,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         video_options = build_options(VideoOptions, "video", option_sets.get("video"))
     scenario = load_scenario(args.scenario, scenario_sets)
+    if args.policy is not None:
+        if args.controller != "gpi":
+            raise UserError("--policy: only for --controller gpi")
+        option_sets.setdefault("gpi", {})["policy"] = args.policy
     controller = make_controller(args.controller, option_sets.get(args.controller))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))

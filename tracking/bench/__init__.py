@@ -8,6 +8,7 @@ import importlib
 BENCHES: list[str] = [
     "tracking.bench.mujoco",
     "tracking.bench.sweep",
+    "tracking.bench.gpi",
 ]
 
 
