@@ -11,6 +11,7 @@ from tracking.options import build_options
 
 CONTROLLERS: dict[str, str] = {
     "baseline": "tracking.controllers.baseline:BaselineController",
+    "cec": "tracking.controllers.cec:CecController",
 }
 
 

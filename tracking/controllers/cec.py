@@ -1,0 +1,327 @@
+"""Receding-horizon certainty-equivalent control (CEC): the report's discounted horizon-T
+problem, built once as a parametric CasADi NLP and warm-started at every step.
+
+At step k the controller solves, for the measured error e (heading wrapped) and the
+reference window r_k..r_{k+T} (headings unwrapped along it)::
+
+    min  Σ_{t=0}^{T-1} γ^t ℓ(e_t, u_t) + q_T(e_T) + ρ·Σ_t s_t
+    s.t. e_0 = e,  e_{t+1} = g(t, e_t, u_t, 0),  u_t ∈ U,
+         ‖p_t - c_i‖ ≥ r_i + radius + margin - s_t     for every obstacle i,
+         p_t inside the walls by radius + margin, give or take s_t,     s_t ≥ 0,
+
+where p_t = p̃_t + r_t, ℓ and q_T are the stage and terminal costs of
+:mod:`tracking.model` and g its error dynamics (no second copy here). The position
+constraints apply at t = 1..T-1 as in the report's code (t = 0 is the measured
+position; ``constrain_final`` adds t = T). The slacks with the exact (L1) penalty ρ leave
+the solution unchanged whenever the hard problem is feasible (any ρ above the
+constraints' multipliers does), and keep it feasible when noise pushes the robot inside
+the margin.
+
+Solvers (``solver``): ``sqp`` (default) — CasADi ``sqpmethod`` with the ``qrqp``
+active-set QP solver, exact Hessian convexified by eigenvalue clipping, primal and dual
+warm start; ``ipopt`` — the report's solver on the same NLP, warm-started too. Every
+call checks the solver's status. An iterate that stopped early (iteration limit, tiny
+step) but satisfies every constraint to ``feasibility_tol`` is used and counted as
+inexact; anything else is a failure: the controller applies its previous plan shifted
+by one step (a stop when it has none), counts it in ``solver_failures``, and never
+returns a NaN or an out-of-range control.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from tracking.controllers.base import Controller
+from tracking.errors import OptionError
+from tracking.model import error_step, stage_cost, terminal_cost, unicycle_step, wrap_angle
+from tracking.scenario import Scenario
+
+SOLVERS = ("sqp", "ipopt")
+# Solver statuses after which an iterate is usable if it is feasible (an early stop).
+_EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
+                "Solved_To_Acceptable_Level"}
+
+
+@dataclass(frozen=True)
+class CecOptions:
+    """Controller settings (``--set cec.KEY=VALUE``); the problem's numbers (cost weights,
+    control limits, obstacles) come from the scenario."""
+
+    horizon: int = 10  # T, control steps predicted
+    margin: float = 0.15  # [m] added to every obstacle radius plus footprint, and to walls
+    slack_penalty: float = 1000.0  # ρ, cost per metre of constraint violation (exact L1)
+    solver: Literal["sqp", "ipopt"] = "sqp"
+    max_iter: int = 30  # solver iterations per step
+    tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
+    feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
+    constrain_final: bool = False  # also constrain the final predicted position p_T
+    warm_start: bool = True  # start from the previous solution shifted by one step
+
+    def __post_init__(self):
+        if self.horizon < 1:
+            raise OptionError("horizon", f"must be >= 1, got {self.horizon}")
+        if not np.isfinite(self.margin) or self.margin < 0:
+            raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
+        if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:
+            raise OptionError("slack_penalty", f"must be > 0, got {self.slack_penalty}")
+        if self.solver not in SOLVERS:
+            raise OptionError("solver", f"must be one of {', '.join(SOLVERS)}, "
+                              f"got {self.solver!r}")
+        if self.max_iter < 1:
+            raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
+        for key in ("tol", "feasibility_tol"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value <= 0:
+                raise OptionError(key, f"must be > 0, got {value}")
+
+
+class CecProblem:
+    """The parametric NLP of one (scenario, options) pair and its solver, built once.
+
+    Decision vector ``w = [u_0..u_{T-1}, e_1..e_T, s]`` (controls, predicted errors, one
+    slack per constrained stage); parameter ``p = [e_0, r_0..r_T]`` (the measured error
+    and the reference window, one pose per row)."""
+
+    def __init__(self, scenario: Scenario, options: CecOptions):
+        self.T = T = options.horizon
+        self.options = options
+        sc, c = scenario, scenario.cost
+        last = T if options.constrain_final else T - 1
+        self.stages = list(range(1, last + 1))
+        S = len(self.stages)
+        self.nu, self.ne, self.ns = 2 * T, 3 * T, S
+        self.nw = self.nu + self.ne + self.ns
+
+        U = ca.SX.sym("u", 2, T)
+        E = ca.SX.sym("e", 3, T)
+        s = ca.SX.sym("s", S)
+        e0 = ca.SX.sym("e0", 3)
+        ref = ca.SX.sym("ref", 3, T + 1)
+        w = ca.vertcat(ca.vec(U), ca.vec(E), s)
+        p = ca.vertcat(e0, ca.vec(ref))
+        errs = [e0] + [E[:, t] for t in range(T)]
+
+        Q, R = c.Q_matrix, c.R_matrix
+        f = terminal_cost(errs[T], Q, c.q)
+        for t in range(T):
+            f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R)
+        if S:
+            f += options.slack_penalty * ca.sum1(s)
+
+        dyn = [E[:, t] - error_step(errs[t], U[:, t], ref[:, t], ref[:, t + 1], sc.dt)
+               for t in range(T)]
+        pad = sc.robot.radius + options.margin
+        xmin, xmax, ymin, ymax = sc.arena.bounds
+        cons = []
+        for i, t in enumerate(self.stages):
+            x, y = errs[t][0] + ref[0, t], errs[t][1] + ref[1, t]
+            cons += [x - (xmin + pad) + s[i], (xmax - pad) - x + s[i],
+                     y - (ymin + pad) + s[i], (ymax - pad) - y + s[i]]
+            cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + pad) + s[i]
+                     for cx, cy, r in sc.arena.obstacles]
+        self.n_dyn = 3 * T
+        self.n_per_stage = 4 + len(sc.arena.obstacles)
+        g = ca.vertcat(*dyn, *cons)
+        self.ng = g.shape[0]
+        n_ineq = self.ng - self.n_dyn
+        self.lbg = np.zeros(self.ng)
+        self.ubg = np.concatenate([np.zeros(self.n_dyn), np.full(n_ineq, np.inf)])
+        self.lbx = np.concatenate([np.tile(sc.robot.u_min, T), np.full(3 * T, -np.inf),
+                                   np.zeros(S)])
+        self.ubx = np.concatenate([np.tile(sc.robot.u_max, T), np.full(3 * T + S, np.inf)])
+
+        self._lbx, self._ubx = ca.DM(self.lbx), ca.DM(self.ubx)
+        self._lbg, self._ubg = ca.DM(self.lbg), ca.DM(self.ubg)
+
+        nlp = {"x": w, "p": p, "f": f, "g": g}
+        if options.solver == "ipopt":
+            ipopt = {"print_level": 0, "sb": "yes", "max_iter": options.max_iter,
+                     "tol": options.tol}
+            if options.warm_start:
+                ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                              "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
+            self.solver = ca.nlpsol("cec_ipopt", "ipopt", nlp,
+                                    {"print_time": False, "expand": True, "ipopt": ipopt})
+        else:
+            self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {
+                "print_time": False, "print_header": False, "print_iteration": False,
+                "print_status": False, "error_on_fail": False, "calc_lam_p": False,
+                "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": options.tol,
+                "min_step_size": 1e-10,
+                "convexify_strategy": "eigen-clip", "convexify_margin": 1e-6,
+                "qpsol": "qrqp",
+                "qpsol_options": {"print_iter": False, "print_header": False,
+                                  "print_info": False, "error_on_fail": False},
+            })
+
+    def solve(self, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One solve from a primal-dual guess: (w, g(w), lam_x, lam_g). The bounds are
+        handed over as prebuilt matrices and the arguments as a list, which halves the
+        call's overhead against keyword arguments."""
+        out = self.solver.call([ca.DM(w0), ca.DM(p), self._lbx, self._ubx, self._lbg,
+                                self._ubg, ca.DM(lam_x0), ca.DM(lam_g0)])
+        return (out[0].full().ravel(), out[2].full().ravel(), out[3].full().ravel(),
+                out[4].full().ravel())
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w``."""
+        return (w[:self.nu].reshape(self.T, 2), w[self.nu:self.nu + self.ne].reshape(self.T, 3),
+                w[self.nu + self.ne:])
+
+    def violation(self, w: np.ndarray, g: np.ndarray) -> float:
+        """The largest violation of any constraint or bound by ``w`` with values ``g``."""
+        return float(max(np.max(self.lbg - g), np.max(g - self.ubg),
+                         np.max(self.lbx - w), np.max(w - self.ubx), 0.0))
+
+
+# Built problems by (scenario fingerprint, options): a controller reset on the same
+# problem, or a second controller with the same options, reuses the solver.
+_CACHE: dict[tuple[str, CecOptions], CecProblem] = {}
+_CACHE_SIZE = 8
+
+
+def build_problem(scenario: Scenario, options: CecOptions) -> CecProblem:
+    """The NLP and solver for ``scenario`` and ``options``, built on first use only."""
+    key = (scenario.fingerprint(), options)
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.pop(next(iter(_CACHE)))
+        _CACHE[key] = CecProblem(scenario, options)
+    return _CACHE[key]
+
+
+class CecController(Controller):
+    """Receding-horizon CEC; see the module docstring for the problem and the solvers."""
+
+    name = "cec"
+    Options = CecOptions
+
+    def reset(self, scenario: Scenario) -> None:
+        super().reset(scenario)
+        self.problem = build_problem(scenario, self.options)
+        T = self.options.horizon
+        # The reference over the whole run and a horizon beyond, headings unwrapped once;
+        # a window is a slice of it moved to the branch of its first (wrapped) heading.
+        self._refs = scenario.reference.sample(np.arange(scenario.steps + T + 1))
+        self._refs[:, 2] = np.unwrap(self._refs[:, 2])
+        self._w: np.ndarray | None = None  # last solution (or shifted plan)
+        self._lam_x = np.zeros(self.problem.nw)
+        self._lam_g = np.zeros(self.problem.ng)
+        self._ref: np.ndarray | None = None  # the window that solution belongs to
+        self._plan: np.ndarray | None = None
+        self.iterations: list[int] = []
+        self.inexact_solves = 0
+        self.fallback_stops = 0
+
+    def window(self, k: int) -> np.ndarray:
+        """Reference poses r_k..r_{k+T} (T+1, 3), the first heading wrapped, the rest
+        unwrapped from it (equal to ``reference.window(k, T+1)``)."""
+        T = self.options.horizon
+        if k + T + 1 > len(self._refs):
+            return self.scenario.reference.window(k, T + 1)
+        ref = self._refs[k:k + T + 1].copy()
+        ref[:, 2] -= ref[0, 2] - wrap_angle(ref[0, 2])
+        return ref
+
+    # ------------------------------------------------------------------ warm start
+    def _shifted(self, ref: np.ndarray, e0_heading: float | None) -> tuple:
+        """The last solution moved one step on: primal (the final control repeated and
+        the final state propagated with the shared model), multipliers stage by stage."""
+        pb = self.problem
+        U, E, s = pb.split(self._w)
+        # Absolute predicted poses at old stages 1..T = new stages 0..T-1, plus one more.
+        poses = E + self._ref[1:]
+        poses = np.vstack([poses, unicycle_step(poses[-1], U[-1], self.scenario.dt)])
+        E_new = poses[1:] - ref[1:]
+        if e0_heading is not None:  # stay on the 2π branch of the measured heading error
+            E_new[:, 2] += 2 * np.pi * np.round((e0_heading - (poses[0, 2] - ref[0, 2]))
+                                                / (2 * np.pi))
+        w = np.concatenate([_shift(U).ravel(), E_new.ravel(), _shift(s)])
+        lu, le, ls = pb.split(self._lam_x)
+        lam_x = np.concatenate([_shift(lu).ravel(), le.ravel(), _shift(ls)])
+        dyn = self._lam_g[:pb.n_dyn].reshape(pb.T, 3)
+        cons = self._lam_g[pb.n_dyn:].reshape(-1, pb.n_per_stage)
+        lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
+        return w, lam_x, lam_g
+
+    def _cold(self, e0: np.ndarray) -> np.ndarray:
+        pb = self.problem
+        E = np.zeros((pb.T, 3))
+        E[:, 2] = e0[2]
+        w = np.zeros(pb.nw)
+        w[pb.nu:pb.nu + pb.ne] = E.ravel()
+        return w
+
+    # ------------------------------------------------------------------ control
+    def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        pb, sc = self.problem, self.scenario
+        ref = self.window(k)
+        e0 = np.array([state[0] - ref[0, 0], state[1] - ref[0, 1],
+                       wrap_angle(state[2] - ref[0, 2])])
+        if not np.all(np.isfinite(e0)):
+            return self._fallback(ref, None)
+        if self._w is not None and self.options.warm_start:
+            w0, lam_x0, lam_g0 = self._shifted(ref, e0[2])
+        else:
+            w0, lam_x0, lam_g0 = self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng)
+        try:
+            w, g, lam_x, lam_g = pb.solve(w0, np.concatenate([e0, ref.ravel()]), lam_x0, lam_g0)
+        except RuntimeError:  # an evaluation error inside the solver
+            return self._fallback(ref, e0[2])
+        stats = pb.solver.stats()
+        self.iterations.append(int(stats.get("iter_count", 0)))
+        usable = np.all(np.isfinite(w))
+        if usable and not stats.get("success", False):
+            usable = (stats.get("return_status") in _EARLY_STOPS
+                      and pb.violation(w, g) <= self.options.feasibility_tol)
+            self.inexact_solves += bool(usable)
+        if not usable:
+            return self._fallback(ref, e0[2])
+        self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
+        self._plan = _positions(pb, w, ref, e0)
+        return np.clip(w[:2], sc.robot.u_min, sc.robot.u_max)
+
+    def _fallback(self, ref: np.ndarray, e0_heading: float | None) -> np.ndarray:
+        """A failed call: the previous plan shifted by one step, or a stop without one."""
+        self.solver_failures += 1
+        sc = self.scenario
+        if self._w is None:
+            self.fallback_stops += 1
+            self._plan = None
+            return np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max)
+        self._w, self._lam_x, self._lam_g = self._shifted(ref, e0_heading)
+        self._ref = ref
+        U, E, _ = self.problem.split(self._w)
+        self._plan = E[:, :2] + ref[1:, :2]
+        u = U[0] if np.all(np.isfinite(U[0])) else np.zeros(2)
+        return np.clip(u, sc.robot.u_min, sc.robot.u_max)
+
+    def plan(self) -> np.ndarray | None:
+        """Predicted positions p_0..p_T (T+1, 2) of the last solve, or p_1..p_T of a
+        shifted plan after a failure; None before any plan exists."""
+        return self._plan
+
+    def info(self) -> dict[str, Any]:
+        its = np.asarray(self.iterations or [0])
+        return {"solver": self.options.solver, "horizon": self.options.horizon,
+                "margin": self.options.margin,
+                "iterations": {"mean": float(its.mean()), "median": float(np.median(its)),
+                               "max": int(its.max())},
+                "inexact_solves": self.inexact_solves, "fallback_stops": self.fallback_stops}
+
+
+def _positions(pb: CecProblem, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:
+    E = np.vstack([e0, pb.split(w)[1]])
+    return E[:, :2] + ref[:, :2]
+
+
+def _shift(a: np.ndarray) -> np.ndarray:
+    """Rows (or entries) of ``a`` moved one place forward, the last one repeated."""
+    if a.size == 0:
+        return a
+    return np.concatenate([a[1:], a[-1:]])
