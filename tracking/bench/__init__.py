@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import importlib
 
-BENCHES: list[str] = []
+BENCHES: list[str] = [
+    "tracking.bench.cec",
+]
 
 
 def register(sub) -> None:

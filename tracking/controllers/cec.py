@@ -41,6 +41,7 @@ from tracking.model import error_step, stage_cost, terminal_cost, unicycle_step,
 from tracking.scenario import Scenario
 
 SOLVERS = ("sqp", "ipopt")
+RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_iter)
 # Solver statuses after which an iterate is usable if it is feasible (an early stop).
 _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
                 "Solved_To_Acceptable_Level"}
@@ -53,13 +54,14 @@ class CecOptions:
 
     horizon: int = 10  # T, control steps predicted
     margin: float = 0.15  # [m] added to every obstacle radius plus footprint, and to walls
-    slack_penalty: float = 1000.0  # ρ, cost per metre of constraint violation (exact L1)
+    slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
     solver: Literal["sqp", "ipopt"] = "sqp"
     max_iter: int = 30  # solver iterations per step
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
     warm_start: bool = True  # start from the previous solution shifted by one step
+    rescue: bool = True  # retry a failed step with IPOPT from a cold start before falling back
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -137,15 +139,10 @@ class CecProblem:
         self._lbx, self._ubx = ca.DM(self.lbx), ca.DM(self.ubx)
         self._lbg, self._ubg = ca.DM(self.lbg), ca.DM(self.ubg)
 
-        nlp = {"x": w, "p": p, "f": f, "g": g}
+        self._nlp = nlp = {"x": w, "p": p, "f": f, "g": g}
+        self._rescue: ca.Function | None = None
         if options.solver == "ipopt":
-            ipopt = {"print_level": 0, "sb": "yes", "max_iter": options.max_iter,
-                     "tol": options.tol}
-            if options.warm_start:
-                ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                              "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
-            self.solver = ca.nlpsol("cec_ipopt", "ipopt", nlp,
-                                    {"print_time": False, "expand": True, "ipopt": ipopt})
+            self.solver = self._ipopt(options.warm_start, options.max_iter)
         else:
             self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {
                 "print_time": False, "print_header": False, "print_iteration": False,
@@ -158,13 +155,31 @@ class CecProblem:
                                   "print_info": False, "error_on_fail": False},
             })
 
-    def solve(self, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One solve from a primal-dual guess: (w, g(w), lam_x, lam_g). The bounds are
-        handed over as prebuilt matrices and the arguments as a list, which halves the
-        call's overhead against keyword arguments."""
-        out = self.solver.call([ca.DM(w0), ca.DM(p), self._lbx, self._ubx, self._lbg,
-                                self._ubg, ca.DM(lam_x0), ca.DM(lam_g0)])
+    def _ipopt(self, warm_start: bool, max_iter: int) -> ca.Function:
+        ipopt = {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": self.options.tol}
+        if warm_start:
+            ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                          "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
+        return ca.nlpsol("cec_ipopt", "ipopt", self._nlp,
+                         {"print_time": False, "expand": True, "ipopt": ipopt})
+
+    @property
+    def rescue_solver(self) -> ca.Function:
+        """IPOPT from a cold start on the same NLP, for the rare step the primary solver
+        fails on (built on first use)."""
+        if self._rescue is None:
+            self._rescue = self._ipopt(False, max(self.options.max_iter, RESCUE_MAX_ITER))
+        return self._rescue
+
+    def solve(self, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
+              rescue: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One solve from a primal-dual guess: (w, g(w), lam_x, lam_g); see ``stats`` for
+        its status. The bounds are handed over as prebuilt matrices and the arguments as a
+        list, which halves the call's overhead against keyword arguments."""
+        solver = self.rescue_solver if rescue else self.solver
+        self.last_solver = solver
+        out = solver.call([ca.DM(w0), ca.DM(p), self._lbx, self._ubx, self._lbg,
+                           self._ubg, ca.DM(lam_x0), ca.DM(lam_g0)])
         return (out[0].full().ravel(), out[2].full().ravel(), out[3].full().ravel(),
                 out[4].full().ravel())
 
@@ -215,7 +230,10 @@ class CecController(Controller):
         self._ref: np.ndarray | None = None  # the window that solution belongs to
         self._plan: np.ndarray | None = None
         self.iterations: list[int] = []
+        self.statuses: dict[str, int] = {}  # solver return status -> calls
         self.inexact_solves = 0
+        self.retries = 0
+        self.rescues = 0
         self.fallback_stops = 0
 
     def window(self, k: int) -> np.ndarray:
@@ -269,22 +287,44 @@ class CecController(Controller):
             w0, lam_x0, lam_g0 = self._shifted(ref, e0[2])
         else:
             w0, lam_x0, lam_g0 = self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng)
-        try:
-            w, g, lam_x, lam_g = pb.solve(w0, np.concatenate([e0, ref.ravel()]), lam_x0, lam_g0)
-        except RuntimeError:  # an evaluation error inside the solver
+        p = np.concatenate([e0, ref.ravel()])
+        result = self._solve(w0, p, lam_x0, lam_g0)
+        if result is None and self._w is not None and self.options.warm_start:
+            # The warm start led the solver astray (seen when noise moves the robot into
+            # the margin): one retry from a cold start before giving up.
+            self.retries += 1
+            result = self._solve(self._cold(e0), p, np.zeros(pb.nw), np.zeros(pb.ng))
+        if result is None and self.options.rescue:
+            self.rescues += 1
+            result = self._solve(self._cold(e0), p, np.zeros(pb.nw), np.zeros(pb.ng),
+                                 rescue=True)
+        if result is None:
             return self._fallback(ref, e0[2])
-        stats = pb.solver.stats()
-        self.iterations.append(int(stats.get("iter_count", 0)))
-        usable = np.all(np.isfinite(w))
-        if usable and not stats.get("success", False):
-            usable = (stats.get("return_status") in _EARLY_STOPS
-                      and pb.violation(w, g) <= self.options.feasibility_tol)
-            self.inexact_solves += bool(usable)
-        if not usable:
-            return self._fallback(ref, e0[2])
+        w, lam_x, lam_g = result
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
         return np.clip(w[:2], sc.robot.u_min, sc.robot.u_max)
+
+    def _solve(self, w0, p, lam_x0, lam_g0, rescue: bool = False) -> tuple | None:
+        """One solver call with its status checked: (w, lam_x, lam_g), or None when it
+        failed (an error, a non-finite result, or an early stop that is not feasible)."""
+        pb = self.problem
+        try:
+            w, g, lam_x, lam_g = pb.solve(w0, p, lam_x0, lam_g0, rescue)
+        except RuntimeError:  # an evaluation error inside the solver
+            return None
+        stats = pb.last_solver.stats()
+        self.iterations.append(int(stats.get("iter_count", 0)))
+        status = str(stats.get("return_status", "unknown"))
+        self.statuses[status] = self.statuses.get(status, 0) + 1
+        if not np.all(np.isfinite(w)):
+            return None
+        if not stats.get("success", False):
+            if not (status in _EARLY_STOPS
+                    and pb.violation(w, g) <= self.options.feasibility_tol):
+                return None
+            self.inexact_solves += 1
+        return w, lam_x, lam_g
 
     def _fallback(self, ref: np.ndarray, e0_heading: float | None) -> np.ndarray:
         """A failed call: the previous plan shifted by one step, or a stop without one."""
@@ -312,7 +352,9 @@ class CecController(Controller):
                 "margin": self.options.margin,
                 "iterations": {"mean": float(its.mean()), "median": float(np.median(its)),
                                "max": int(its.max())},
-                "inexact_solves": self.inexact_solves, "fallback_stops": self.fallback_stops}
+                "statuses": dict(self.statuses), "inexact_solves": self.inexact_solves,
+                "retries": self.retries, "rescues": self.rescues,
+                "fallback_stops": self.fallback_stops}
 
 
 def _positions(pb: CecProblem, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:

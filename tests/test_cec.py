@@ -1,0 +1,293 @@
+"""The CEC controller: the report's table, tracking ceilings, safety, the failure
+fallback, the once-built NLP, option errors and the benchmark commands. Real CasADi
+solves (sqpmethod + qrqp, IPOPT) on the real kinematic simulator throughout."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tracking.cli import main
+from tracking.controllers import make_controller
+from tracking.controllers.cec import CecController, CecOptions, build_problem
+from tracking.controllers.cec_naive import NaiveCecController
+from tracking.run import run
+from tracking.scenario import load_scenario
+from tracking.sim.kinematic import KinematicSimulator
+
+# The report's table (SPEC.md), noise off, T = 10: (γ, q, Q, R, printed "final error").
+REPORT_TABLE = [
+    (1.0, 1.0, 1.0, 1.0, 132.24),
+    (0.9, 1.0, 1.0, 1.0, 111.27),
+    (0.8, 1.0, 1.0, 1.0, 118.80),
+    (0.9, 1.0, 10.0, 1.0, 112.34),
+    (0.9, 10.0, 10.0, 1.0, 110.57),
+    (0.9, 20.0, 10.0, 1.0, 108.97),
+    (0.9, 20.0, 10.0, 10.0, 110.24),
+    (0.9, 20.0, 10.0, 5.0, 105.56),
+    (0.9, 20.0, 10.0, 2.0, 108.16),
+    (0.9, 40.0, 20.0, 2.0, 108.90),
+]
+
+# Regression ceilings of the default controller on the default scenario (measured: noise
+# off 48.6 / 0.115 m; noise on, seeds 0-2, 57.2-60.1). They guard against regressions;
+# they are not the issue's targets (35 and 50), which this controller does not reach.
+NOISE_OFF_TRACKING_CEILING = 50.0
+NOISE_OFF_RMSE_CEILING = 0.12
+NOISE_ON_TRACKING_CEILING = 63.0
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("lissajous")
+
+
+def run_cec(scenario, noise: bool, seed: int = 0, **options):
+    controller = CecController(CecOptions(**options))
+    result = run(scenario, KinematicSimulator(scenario, noise=noise), controller, seed=seed,
+                 record_plans=True)
+    return result, controller
+
+
+def settle(scenario, controller, steps: int):
+    """Drive ``controller`` for ``steps`` noise-free steps; the state reached."""
+    controller.reset(scenario)
+    sim = KinematicSimulator(scenario, noise=False)
+    state = sim.reset(0)
+    for k in range(steps):
+        state = sim.step(controller.act(k, state))
+    return state
+
+
+@pytest.mark.parametrize("gamma,q,Q,R,printed", REPORT_TABLE,
+                         ids=[f"g{g}-q{q:g}-Q{Q:g}-R{R:g}" for g, q, Q, R, _ in REPORT_TABLE])
+def test_report_table_row_reproduced_within_two_percent(gamma, q, Q, R, printed):
+    sc = load_scenario("lissajous", {"cost.gamma": gamma, "cost.q": q, "cost.Q": Q,
+                                     "cost.R": R})
+    result, controller = run_cec(sc, noise=False, horizon=10, margin=0.0, solver="ipopt",
+                                 max_iter=3000)
+    assert controller.solver_failures == 0
+    assert abs(result.metrics["seed_error"] / printed - 1.0) <= 0.02, result.metrics
+
+
+def test_noise_off_tracking_within_ceiling_and_no_collision(scenario):
+    result, controller = run_cec(scenario, noise=False)
+    m = result.metrics
+    assert m["tracking_error"] <= NOISE_OFF_TRACKING_CEILING
+    assert m["position_rmse"] <= NOISE_OFF_RMSE_CEILING
+    assert m["collisions"] == 0 and m["min_clearance"] > 0.0
+    assert m["solver_failures"] == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noise_on_tracking_within_ceiling_and_no_collision(scenario, seed):
+    result, _ = run_cec(scenario, noise=True, seed=seed)
+    m = result.metrics
+    assert m["tracking_error"] <= NOISE_ON_TRACKING_CEILING
+    assert m["collisions"] == 0
+    assert m["solver_failures"] == 0
+    assert np.all(np.isfinite(result.controls))
+
+
+def test_obstacle_constraint_keeps_robot_off_the_reference_inside_c1(scenario):
+    # The reference passes 0.30 m inside C1; the controller must leave it, by the margin.
+    result, _ = run_cec(scenario, noise=False)
+    obstacle = np.array(scenario.arena.obstacles[0])
+    ref_dist = np.hypot(*(result.refs[:, :2] - obstacle[:2]).T) - obstacle[2]
+    robot_dist = np.hypot(*(result.states[:, :2] - obstacle[:2]).T) - obstacle[2]
+    assert ref_dist.min() < -0.25
+    assert robot_dist.min() >= 0.15 - 1e-6
+
+
+def one_iteration_problem(scenario, controller, rescue: bool):
+    """The controller's NLP with a one-iteration limit: its iterates are not feasible,
+    so each of its solves fails."""
+    options = dataclasses.replace(controller.options, max_iter=1, rescue=rescue)
+    return build_problem(scenario, options)
+
+
+def test_failed_solve_applies_previous_plan_shifted(scenario):
+    controller = CecController(CecOptions(rescue=False))
+    state = settle(scenario, controller, 5)
+    planned_next = controller.problem.split(controller._w)[0][1].copy()
+    controller.problem = one_iteration_problem(scenario, controller, rescue=False)
+    u = controller.act(5, state)
+    assert controller.solver_failures == 1 and controller.retries == 1
+    np.testing.assert_allclose(u, planned_next)
+    assert controller.plan() is not None and np.all(np.isfinite(controller.plan()))
+
+
+def test_failed_solve_is_rescued_by_ipopt_from_a_cold_start(scenario):
+    reference = CecController()
+    state = settle(scenario, reference, 5)
+    expected = reference.act(5, state)
+    controller = CecController()
+    settle(scenario, controller, 5)
+    controller.problem = one_iteration_problem(scenario, controller, rescue=True)
+    u = controller.act(5, state)
+    assert controller.rescues == 1 and controller.solver_failures == 0
+    np.testing.assert_allclose(u, expected, atol=1e-3)
+
+
+def test_non_finite_state_falls_back_without_calling_the_solver(scenario):
+    controller = CecController()
+    settle(scenario, controller, 3)
+    calls = len(controller.iterations)
+    u = controller.act(3, np.array([np.nan, 0.0, 0.0]))
+    assert controller.solver_failures == 1 and len(controller.iterations) == calls
+    assert np.all(np.isfinite(u))
+
+
+def test_failure_before_any_plan_stops_the_robot(scenario):
+    controller = CecController()
+    controller.reset(scenario)
+    u = controller.act(0, np.array([np.nan, np.nan, np.nan]))
+    np.testing.assert_array_equal(u, [0.0, 0.0])
+    assert controller.solver_failures == 1 and controller.plan() is None
+
+
+def test_run_with_failing_solver_never_emits_bad_controls(scenario):
+    # One SQP iteration per step: most solves fail; the run loop itself rejects any NaN
+    # or out-of-range control, so completing the run is part of the check.
+    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=False)
+    assert result.metrics["solver_failures"] > 0
+    u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
+    assert np.all(np.isfinite(result.controls))
+    assert np.all(result.controls >= u_min) and np.all(result.controls <= u_max)
+
+
+def test_soft_constraints_stay_feasible_inside_the_margin_and_the_obstacle(scenario):
+    controller = CecController()
+    controller.reset(scenario)
+    cx, cy, r = scenario.arena.obstacles[0]
+    # Facing the obstacle's centre: no control keeps p_1 outside the margin (v >= 0).
+    for depth in (0.05, -0.3):  # inside the margin; inside the obstacle itself
+        controller.reset(scenario)
+        state = np.array([cx + r + depth, cy, math.pi])
+        u = controller.act(60, state)
+        assert controller.solver_failures == 0
+        assert np.all(np.isfinite(u))
+        assert controller.problem.split(controller._w)[2].max() > 0.0  # slack in use
+
+
+def test_plan_gives_predicted_positions_from_the_current_one(scenario):
+    result, controller = run_cec(scenario, noise=False)
+    T = controller.options.horizon
+    for k in (0, 57, 120):
+        plan = result.plans[k]
+        assert plan.shape == (T + 1, 2) and np.all(np.isfinite(plan))
+        np.testing.assert_allclose(plan[0], result.states[k, :2], atol=1e-9)
+        np.testing.assert_allclose(plan[1], result.states[k + 1, :2], atol=1e-6)
+
+
+def test_nlp_is_built_once_per_scenario_and_options(scenario):
+    a, b = CecController(), CecController()
+    a.reset(scenario)
+    first = a.problem
+    a.reset(scenario)
+    b.reset(scenario)
+    assert a.problem is first and b.problem is first
+    c = CecController(CecOptions(horizon=12))
+    c.reset(scenario)
+    assert c.problem is not first and c.problem.T == 12
+    other = load_scenario("lissajous", {"cost.q": 3.0})
+    a.reset(other)
+    assert a.problem is not first
+
+
+def test_warm_start_cuts_solver_iterations(scenario):
+    _, warm = run_cec(scenario, noise=False)
+    _, cold = run_cec(scenario, noise=False, warm_start=False)
+    assert np.median(warm.iterations) < np.median(cold.iterations)
+
+
+def test_reference_window_has_unwrapped_headings_like_the_reference(scenario):
+    controller = CecController()
+    controller.reset(scenario)
+    T = controller.options.horizon
+    for k in (0, 7, 41, 99, scenario.steps - 1, scenario.steps + 5):
+        win = controller.window(k)
+        np.testing.assert_allclose(win, scenario.reference.window(k, T + 1), atol=1e-12)
+        assert -math.pi <= win[0, 2] < math.pi
+        assert np.all(np.abs(np.diff(win[:, 2])) < math.pi)
+
+
+def test_sqp_and_ipopt_solve_the_same_problem(scenario):
+    state = settle(scenario, CecController(), 20)
+    us = []
+    for solver in ("sqp", "ipopt"):
+        controller = CecController(CecOptions(solver=solver, tol=1e-8, max_iter=500,
+                                              warm_start=False))
+        controller.reset(scenario)
+        us.append(controller.act(20, state))
+    np.testing.assert_allclose(us[0], us[1], atol=1e-4)
+
+
+def test_report_method_and_project_cec_agree_on_the_first_control(scenario):
+    naive = NaiveCecController()
+    naive.reset(scenario)
+    fast = CecController(CecOptions(margin=0.0, solver="ipopt", tol=1e-8, max_iter=500))
+    fast.reset(scenario)
+    start = np.array(scenario.robot.start)
+    np.testing.assert_allclose(fast.act(0, start), naive.act(0, start), atol=1e-4)
+
+
+@pytest.mark.parametrize("setting,words", [
+    ("cec.horizon=0", "cec.horizon: must be >= 1"),
+    ("cec.margin=-0.1", "cec.margin: must be"),
+    ("cec.solver=magic", "cec.solver: must be one of"),
+    ("cec.max_iter=0", "cec.max_iter: must be >= 1"),
+    ("cec.slack_penalty=0", "cec.slack_penalty: must be > 0"),
+    ("cec.horizon=2.5", "cec.horizon: must be an integer"),
+])
+def test_bad_option_exits_2_with_one_clear_line(capsys, setting, words):
+    code = main(["run", "--controller", "cec", "--no-noise", "--set", setting])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert words in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_option_through_the_command_line_exits_2():
+    proc = subprocess.run([sys.executable, "-m", "tracking", "run", "--controller", "cec",
+                           "--set", "cec.horizon=0"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "cec.horizon: must be >= 1" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_cec_options_reach_the_controller_through_the_registry():
+    controller = make_controller("cec", {"horizon": 7, "margin": 0.2, "solver": "ipopt"})
+    assert isinstance(controller, CecController)
+    assert (controller.options.horizon, controller.options.margin,
+            controller.options.solver) == (7, 0.2, "ipopt")
+
+
+def test_bench_cec_writes_both_timings_and_their_ratio(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    code = main(["bench", "cec", "--set", "time.duration=5", "--json", str(out)])
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data["steps"] == 10
+    assert data["naive_ms"] > 0 and data["fast_ms"] > 0
+    assert data["ratio"] == pytest.approx(data["naive_ms"] / data["fast_ms"])
+    assert data["naive"]["finite_controls"] and data["fast"]["finite_controls"]
+    assert "ratio (median)" in capsys.readouterr().out
+    assert main(["bench", "cec", "--set", "time.duration=5", "--json", str(out)]) == 2
+
+
+def test_bench_cec_quality_reports_noise_off_and_seeds(tmp_path):
+    out = tmp_path / "quality.json"
+    code = main(["bench", "cec-quality", "--set", "time.duration=10", "--seeds", "2",
+                 "--json", str(out)])
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data["noise_on"]["seeds"] == [0, 1]
+    assert len(data["noise_on"]["tracking_error"]) == 2
+    assert data["noise_on"]["nan_controls"] == 0
+    assert data["noise_off"]["collisions"] == 0
