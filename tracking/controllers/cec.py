@@ -12,19 +12,21 @@ reference window r_k..r_{k+T} (headings unwrapped along it)::
 where p_t = p̃_t + r_t, ℓ and q_T are the stage and terminal costs of
 :mod:`tracking.model` and g its error dynamics (no second copy here). The position
 constraints apply at t = 1..T-1 as in the report's code (t = 0 is the measured
-position; ``constrain_final`` adds t = T). The slacks with the exact (L1) penalty ρ leave
-the solution unchanged whenever the hard problem is feasible (any ρ above the
-constraints' multipliers does), and keep it feasible when noise pushes the robot inside
-the margin.
+position; ``constrain_final`` adds t = T, and T = 1 constrains t = 1). The slacks with
+the exact (L1) penalty ρ leave the solution unchanged whenever the hard problem is
+feasible (any ρ above the constraints' multipliers does), and keep it feasible when noise
+pushes the robot inside the margin.
 
 Solvers (``solver``): ``sqp`` (default) — CasADi ``sqpmethod`` with the ``qrqp``
-active-set QP solver, exact Hessian convexified by eigenvalue clipping, primal and dual
-warm start; ``ipopt`` — the report's solver on the same NLP, warm-started too. Every
-call checks the solver's status. An iterate that stopped early (iteration limit, tiny
-step) but satisfies every constraint to ``feasibility_tol`` is used and counted as
-inexact; anything else is a failure: the controller applies its previous plan shifted
-by one step (a stop when it has none), counts it in ``solver_failures``, and never
-returns a NaN or an out-of-range control.
+active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``ipopt`` — the
+report's solver on the same NLP. Both start from the previous primal-dual solution
+shifted by one step. Every call checks the solver's status. An iterate that stopped
+early (iteration limit, tiny step) but satisfies every constraint to ``feasibility_tol``
+is used and counted as inexact; anything else fails, and the step is retried: from a
+cold start, then (``rescue``) with IPOPT from a cold start, which also makes the very
+first step. If all fail, the controller applies its previous plan shifted by one step
+(a stop when it has none), counts it in ``solver_failures``, and never returns a NaN or
+an out-of-range control.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ from tracking.scenario import Scenario
 
 SOLVERS = ("sqp", "ipopt")
 RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_iter)
+# Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
+# not a 0.5 s stall (seen at 1000, the qrqp default).
+QP_MAX_ITER = 100
 # Solver statuses after which an iterate is usable if it is feasible (an early stop).
 _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
                 "Solved_To_Acceptable_Level"}
@@ -61,7 +66,7 @@ class CecOptions:
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
     warm_start: bool = True  # start from the previous solution shifted by one step
-    rescue: bool = True  # retry a failed step with IPOPT from a cold start before falling back
+    rescue: bool = True  # IPOPT from a cold start: first step and last retry of a failed one
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -92,7 +97,7 @@ class CecProblem:
         self.T = T = options.horizon
         self.options = options
         sc, c = scenario, scenario.cost
-        last = T if options.constrain_final else T - 1
+        last = T if options.constrain_final or T == 1 else T - 1
         self.stages = list(range(1, last + 1))
         S = len(self.stages)
         self.nu, self.ne, self.ns = 2 * T, 3 * T, S
@@ -152,7 +157,8 @@ class CecProblem:
                 "convexify_strategy": "eigen-clip", "convexify_margin": 1e-6,
                 "qpsol": "qrqp",
                 "qpsol_options": {"print_iter": False, "print_header": False,
-                                  "print_info": False, "error_on_fail": False},
+                                  "print_info": False, "error_on_fail": False,
+                                  "max_iter": QP_MAX_ITER},
             })
 
     def _ipopt(self, warm_start: bool, max_iter: int) -> ca.Function:
@@ -283,20 +289,22 @@ class CecController(Controller):
                        wrap_angle(state[2] - ref[0, 2])])
         if not np.all(np.isfinite(e0)):
             return self._fallback(ref, None)
-        if self._w is not None and self.options.warm_start:
-            w0, lam_x0, lam_g0 = self._shifted(ref, e0[2])
-        else:
-            w0, lam_x0, lam_g0 = self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng)
+        warm = self._w is not None and self.options.warm_start
         p = np.concatenate([e0, ref.ravel()])
-        result = self._solve(w0, p, lam_x0, lam_g0)
-        if result is None and self._w is not None and self.options.warm_start:
-            # The warm start led the solver astray (seen when noise moves the robot into
-            # the margin): one retry from a cold start before giving up.
-            self.retries += 1
-            result = self._solve(self._cold(e0), p, np.zeros(pb.nw), np.zeros(pb.ng))
+        if warm:
+            result = self._solve(*self._shifted(ref, e0[2]), p=p)
+            if result is None:
+                # The warm start led the solver astray (seen when noise moves the robot
+                # into the margin): a retry from a cold start.
+                self.retries += 1
+                result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+        elif self.options.warm_start and self.options.rescue:
+            result = None  # the first call: IPOPT below handles a cold start best
+        else:
+            result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
         if result is None and self.options.rescue:
-            self.rescues += 1
-            result = self._solve(self._cold(e0), p, np.zeros(pb.nw), np.zeros(pb.ng),
+            self.rescues += int(warm)
+            result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p,
                                  rescue=True)
         if result is None:
             return self._fallback(ref, e0[2])
@@ -305,7 +313,7 @@ class CecController(Controller):
         self._plan = _positions(pb, w, ref, e0)
         return np.clip(w[:2], sc.robot.u_min, sc.robot.u_max)
 
-    def _solve(self, w0, p, lam_x0, lam_g0, rescue: bool = False) -> tuple | None:
+    def _solve(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False) -> tuple | None:
         """One solver call with its status checked: (w, lam_x, lam_g), or None when it
         failed (an error, a non-finite result, or an early stop that is not feasible)."""
         pb = self.problem
