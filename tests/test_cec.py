@@ -120,7 +120,8 @@ def test_failed_solve_applies_previous_plan_shifted(scenario):
     u = controller.act(5, state)
     assert controller.solver_failures == 1 and controller.retries == 1
     np.testing.assert_allclose(u, planned_next)
-    assert controller.plan() is not None and np.all(np.isfinite(controller.plan()))
+    plan = controller.plan()
+    assert plan.shape == (controller.options.horizon + 1, 2) and np.all(np.isfinite(plan))
 
 
 def test_failed_solve_is_rescued_by_ipopt_from_a_cold_start(scenario):

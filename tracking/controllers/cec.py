@@ -342,16 +342,18 @@ class CecController(Controller):
             self.fallback_stops += 1
             self._plan = None
             return np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max)
+        E_old = self.problem.split(self._w)[1]
+        start = E_old[0, :2] + self._ref[1, :2]  # where the old plan put the robot now
         self._w, self._lam_x, self._lam_g = self._shifted(ref, e0_heading)
         self._ref = ref
         U, E, _ = self.problem.split(self._w)
-        self._plan = E[:, :2] + ref[1:, :2]
+        self._plan = np.vstack([start, E[:, :2] + ref[1:, :2]])
         u = U[0] if np.all(np.isfinite(U[0])) else np.zeros(2)
         return np.clip(u, sc.robot.u_min, sc.robot.u_max)
 
     def plan(self) -> np.ndarray | None:
-        """Predicted positions p_0..p_T (T+1, 2) of the last solve, or p_1..p_T of a
-        shifted plan after a failure; None before any plan exists."""
+        """Predicted positions p_0..p_T (T+1, 2) of the last solve, or of the previous plan
+        shifted by one step after a failure; None before any plan exists."""
         return self._plan
 
     def info(self) -> dict[str, Any]:

@@ -71,7 +71,7 @@ class NaiveCecController(Controller):
             sol = opti.solve()
             u = np.array(sol.value(U[:, 0])).reshape(2)
             e = np.array(sol.value(E))
-        except RuntimeError:  # the report had no fallback; the benchmark counts and stops
+        except RuntimeError:  # the report had no fallback: count it, use the last iterate
             self.solver_failures += 1
             u = np.array(opti.debug.value(U[:, 0])).reshape(2)
             e = np.array(opti.debug.value(E))
