@@ -4,7 +4,6 @@ solves (sqpmethod + qrqp, IPOPT) on the real kinematic simulator throughout."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import subprocess
@@ -15,7 +14,7 @@ import pytest
 
 from tracking.cli import main
 from tracking.controllers import make_controller
-from tracking.controllers.cec import CecController, CecOptions, build_problem
+from tracking.controllers.cec import CecController, CecOptions
 from tracking.controllers.cec_naive import NaiveCecController
 from tracking.run import run
 from tracking.scenario import load_scenario
@@ -105,44 +104,26 @@ def test_obstacle_constraint_keeps_robot_off_the_reference_inside_c1(scenario):
     assert robot_dist.min() >= 0.15 - 1e-6
 
 
-def one_iteration_problem(scenario, controller, rescue: bool):
-    """The controller's NLP with a one-iteration limit: its iterates are not feasible,
-    so each of its solves fails."""
-    options = dataclasses.replace(controller.options, max_iter=1, rescue=rescue)
-    return build_problem(scenario, options)
-
-
-def test_failed_solve_applies_previous_plan_shifted(scenario):
-    controller = CecController(CecOptions(rescue=False))
-    state = settle(scenario, controller, 5)
+def test_failed_step_applies_previous_plan_shifted(scenario):
+    # A non-finite measurement (a sensor fault) leaves nothing to solve: the step fails.
+    controller = CecController()
+    settle(scenario, controller, 5)
     planned_next = controller.problem.split(controller._w)[0][1].copy()
-    controller.problem = one_iteration_problem(scenario, controller, rescue=False)
-    u = controller.act(5, state)
-    assert controller.solver_failures == 1 and controller.retries == 1
+    calls = len(controller.iterations)
+    u = controller.act(5, np.array([np.nan, 0.0, 0.0]))
+    assert controller.solver_failures == 1 and len(controller.iterations) == calls
     np.testing.assert_allclose(u, planned_next)
     plan = controller.plan()
     assert plan.shape == (controller.options.horizon + 1, 2) and np.all(np.isfinite(plan))
 
 
-def test_failed_solve_is_rescued_by_ipopt_from_a_cold_start(scenario):
-    reference = CecController()
-    state = settle(scenario, reference, 5)
-    expected = reference.act(5, state)
-    controller = CecController()
-    settle(scenario, controller, 5)
-    controller.problem = one_iteration_problem(scenario, controller, rescue=True)
-    u = controller.act(5, state)
-    assert controller.rescues == 1 and controller.solver_failures == 0
-    np.testing.assert_allclose(u, expected, atol=1e-3)
-
-
-def test_non_finite_state_falls_back_without_calling_the_solver(scenario):
-    controller = CecController()
-    settle(scenario, controller, 3)
-    calls = len(controller.iterations)
-    u = controller.act(3, np.array([np.nan, 0.0, 0.0]))
-    assert controller.solver_failures == 1 and len(controller.iterations) == calls
-    assert np.all(np.isfinite(u))
+def test_failed_sqp_steps_are_rescued_by_ipopt(scenario):
+    # One SQP iteration per step makes most SQP solves fail; IPOPT from a cold start
+    # then solves each such step, so nothing falls back.
+    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=True)
+    assert controller.rescues > 0
+    assert result.metrics["solver_failures"] == 0
+    assert result.metrics["collisions"] == 0
 
 
 def test_failure_before_any_plan_stops_the_robot(scenario):

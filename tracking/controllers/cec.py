@@ -273,13 +273,22 @@ class CecController(Controller):
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
-    def _cold(self, e0: np.ndarray) -> np.ndarray:
-        pb = self.problem
-        E = np.zeros((pb.T, 3))
-        E[:, 2] = e0[2]
-        w = np.zeros(pb.nw)
-        w[pb.nu:pb.nu + pb.ne] = E.ravel()
-        return w
+    def _cold(self, e0: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """A guess that needs no history: the robot standing still (v = 0, ω = 0, or the
+        nearest allowed values) with the slacks that makes feasible. Unlike a guess on
+        the reference (which runs 0.3 m inside C1), it starts the solver outside the
+        obstacles, away from plans that cut through them."""
+        pb, sc = self.problem, self.scenario
+        U = np.tile(np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max), (pb.T, 1))
+        poses = [e0 + ref[0]]
+        for t in range(pb.T):
+            poses.append(unicycle_step(poses[-1], U[t], sc.dt))
+        poses = np.array(poses)
+        slack = np.zeros(0)
+        if pb.stages:
+            pad = sc.robot.radius + self.options.margin
+            slack = np.maximum(0.0, -sc.arena.clearance(poses[pb.stages, :2], pad))
+        return np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), slack])
 
     # ------------------------------------------------------------------ control
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -297,14 +306,14 @@ class CecController(Controller):
                 # The warm start led the solver astray (seen when noise moves the robot
                 # into the margin): a retry from a cold start.
                 self.retries += 1
-                result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+                result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
         elif self.options.warm_start and self.options.rescue:
             result = None  # the first call: IPOPT below handles a cold start best
         else:
-            result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+            result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
         if result is None and self.options.rescue:
             self.rescues += int(warm)
-            result = self._solve(self._cold(e0), np.zeros(pb.nw), np.zeros(pb.ng), p=p,
+            result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p,
                                  rescue=True)
         if result is None:
             return self._fallback(ref, e0[2])
