@@ -35,7 +35,7 @@ REPORT_TABLE = [
 ]
 
 # Regression ceilings of the default controller on the default scenario (measured: noise
-# off 48.6 / 0.115 m; noise on, seeds 0-2, 57.2-60.1). They guard against regressions;
+# off 48.6 / 0.115 m; noise on, seeds 0-2, 57.1-59.3). They guard against regressions;
 # they are not the targets (35 and 50), which this controller does not reach.
 NOISE_OFF_TRACKING_CEILING = 50.0
 NOISE_OFF_RMSE_CEILING = 0.12
