@@ -6,9 +6,10 @@ from __future__ import annotations
 import importlib
 
 BENCHES: list[str] = [
+    "tracking.bench.cec",
+    "tracking.bench.gpi",
     "tracking.bench.mujoco",
     "tracking.bench.sweep",
-    "tracking.bench.gpi",
 ]
 
 
