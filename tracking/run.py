@@ -75,6 +75,15 @@ class RunResult:
         ])
 
 
+def check_control(controller: Controller, k: int, u: np.ndarray, u_min: np.ndarray,
+                  u_max: np.ndarray) -> None:
+    """Refuse a control that is not 2 finite numbers within the ranges (a controller bug)."""
+    if u.shape != (2,) or not np.all(np.isfinite(u)) or np.any(u < u_min - 1e-9) \
+            or np.any(u > u_max + 1e-9):
+        raise RuntimeError(f"controller {controller.name} returned {u!r} at step {k}: "
+                           f"not a finite control within [{u_min}, {u_max}]")
+
+
 def run(
     scenario: Scenario,
     simulator: Simulator,
@@ -108,10 +117,7 @@ def run(
         t0 = time.perf_counter()
         u = np.asarray(controller.act(k, state.copy()), dtype=float)
         times[k] = time.perf_counter() - t0
-        if u.shape != (2,) or not np.all(np.isfinite(u)) or np.any(u < u_min - 1e-9) \
-                or np.any(u > u_max + 1e-9):
-            raise RuntimeError(f"controller {controller.name} returned {u!r} at step {k}: "
-                               f"not a finite control within [{u_min}, {u_max}]")
+        check_control(controller, k, u, u_min, u_max)
         if record_plans:
             plan = controller.plan()
             plans.append(None if plan is None else np.array(plan))

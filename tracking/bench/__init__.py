@@ -9,6 +9,7 @@ BENCHES: list[str] = [
     "tracking.bench.mujoco",
     "tracking.bench.sweep",
     "tracking.bench.gpi",
+    "tracking.bench.suite",
 ]
 
 

@@ -11,6 +11,12 @@ import numpy as np
 from tracking.scenario import Scenario
 
 
+def draw_noise(rng: np.random.Generator, sigma) -> np.ndarray:
+    """One draw of the state noise w ~ N(0, diag(σ)²) from ``rng``: the one definition the
+    simulators and the dm_control suite share, so one seed gives one noise sequence."""
+    return rng.normal(0.0, 1.0, 3) * np.asarray(sigma)
+
+
 @dataclass(frozen=True)
 class NoOptions:
     """For implementations without options."""
@@ -45,10 +51,9 @@ class Simulator(ABC):
 
     def sample_noise(self) -> np.ndarray:
         """One draw of w ~ N(0, diag(σ)²), or zeros with noise off."""
-        sigma = np.asarray(self.scenario.noise.sigma)
         if not self.noise:
             return np.zeros(3)
-        return self.rng.normal(0.0, 1.0, 3) * sigma
+        return draw_noise(self.rng, self.scenario.noise.sigma)
 
     def close(self) -> None:  # noqa: B027 - an optional hook, not abstract
         """Release resources (renderers, models)."""

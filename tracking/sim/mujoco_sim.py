@@ -29,7 +29,7 @@ from tracking.model import wrap_angle
 from tracking.scenario import Scenario
 from tracking.sim.base import Simulator
 from tracking.wheels import WheelGeometry
-from tracking.world import BASE_JOINT, WorldGeoms, build_model, footprint_radius
+from tracking.world import BASE_BODY, BASE_JOINT, WorldGeoms, build_model, footprint_radius
 
 FrameHook = Callable[["MujocoSimulator"], None]
 
@@ -49,6 +49,73 @@ def yaw_of(quat: np.ndarray) -> float:
     """Heading (rotation about world z) of a unit quaternion (w, x, y, z), wrapped."""
     w, x, y, z = quat
     return float(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+# ---------------------------------------------------------------------- the plant's pieces
+# Written once, used by MujocoSimulator and by the dm_control suite (tracking.suite), so
+# both are the same plant.
+
+
+def chassis_pose(data: mujoco.MjData, qpos_adr: int) -> np.ndarray:
+    """(x, y, θ) of the chassis frame (mid-axle) from the free joint whose qpos starts at
+    ``qpos_adr``, θ wrapped to [-π, π)."""
+    q = data.qpos[qpos_adr:qpos_adr + 7]
+    return np.array([q[0], q[1], wrap_angle(yaw_of(q[3:7]))])
+
+
+def chassis_twist(model: mujoco.MjModel, data: mujoco.MjData, qpos_adr: int,
+                  qvel_adr: int) -> np.ndarray:
+    """Measured body twist (v, ω) of the chassis: forward speed of its frame [m/s] and yaw
+    rate [rad/s], from the physics state (not from the wheels)."""
+    th = chassis_pose(data, qpos_adr)[2]
+    lin = data.qvel[qvel_adr:qvel_adr + 3]
+    ang_local = data.qvel[qvel_adr + 3:qvel_adr + 6]
+    rot = data.xmat[model.body(BASE_BODY).id].reshape(3, 3)
+    yaw_rate = float((rot @ ang_local)[2])
+    return np.array([math.cos(th) * lin[0] + math.sin(th) * lin[1], yaw_rate])
+
+
+def step_counting_contacts(model: mujoco.MjModel, data: mujoco.MjData, substeps: int,
+                           arena_geom: np.ndarray,
+                           after_substep: Callable[[], None] | None = None) -> int:
+    """Advance ``substeps`` physics steps with the current ``data.ctrl`` held; return how
+    many of them ended with a contact that involves an arena geom (``arena_geom``: boolean
+    per geom, :meth:`tracking.world.WorldGeoms.obstacle_mask`). Static arena geoms never
+    touch each other, so any such contact is the robot touching an obstacle or a wall.
+    ``after_substep`` (frame hooks) is called after every physics step."""
+    hits = 0
+    for _ in range(substeps):
+        mujoco.mj_step(model, data)
+        if data.ncon and arena_geom[data.contact.geom].any():
+            hits += 1
+        if after_substep is not None:
+            after_substep()
+    return hits
+
+
+def inject_pose_noise(model: mujoco.MjModel, data: mujoco.MjData, qpos_adr: int,
+                      qvel_adr: int, w: np.ndarray) -> None:
+    """Add the state noise ``w = (Δx, Δy, Δθ)`` to the chassis: shift it by (Δx, Δy) and turn
+    it by Δθ about the vertical through its frame origin; the world-frame velocity turns
+    with it, so the body-frame motion is kept. Recomputes the derived quantities."""
+    q = data.qpos[qpos_adr:qpos_adr + 7]
+    q[0] += w[0]
+    q[1] += w[1]
+    half = 0.5 * float(w[2])
+    turn = np.array([math.cos(half), 0.0, 0.0, math.sin(half)])
+    quat = np.empty(4)
+    mujoco.mju_mulQuat(quat, turn, q[3:7].copy())
+    q[3:7] = quat / np.linalg.norm(quat)
+    vel = data.qvel[qvel_adr:qvel_adr + 2]  # free joint: world-frame linear
+    c, s = math.cos(w[2]), math.sin(w[2])
+    vel[:] = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1])
+    mujoco.mj_forward(model, data)
+
+
+def free_joint_addresses(model: mujoco.MjModel) -> tuple[int, int]:
+    """(qpos address, dof address) of the chassis free joint ``base``."""
+    joint = model.joint(BASE_JOINT)
+    return int(model.jnt_qposadr[joint.id]), int(model.jnt_dofadr[joint.id])
 
 
 class MujocoSimulator(Simulator):
@@ -75,9 +142,7 @@ class MujocoSimulator(Simulator):
         self.wheels = WheelGeometry.from_model(self.model)
         self.geoms = WorldGeoms.of(self.model)
         self._arena_geom = self.geoms.obstacle_mask(self.model)
-        joint = self.model.joint(BASE_JOINT)
-        self._qpos = int(self.model.jnt_qposadr[joint.id])
-        self._qvel = int(self.model.jnt_dofadr[joint.id])
+        self._qpos, self._qvel = free_joint_addresses(self.model)
         self._hooks: list[list] = []  # [period_s, next frame index, callback]
         self.contact_substeps = 0  # physics steps of the last control step with a collision
 
@@ -95,15 +160,9 @@ class MujocoSimulator(Simulator):
         return self.pose()
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        m, d = self.model, self.data
-        d.ctrl[:] = self.wheels.command(u[0], u[1])
-        arena_geom, hits = self._arena_geom, 0
-        for _ in range(self.substeps):
-            mujoco.mj_step(m, d)
-            if d.ncon and arena_geom[d.contact.geom].any():
-                hits += 1
-            if self._hooks:
-                self._run_hooks()
+        self.data.ctrl[:] = self.wheels.command(u[0], u[1])
+        hits = step_counting_contacts(self.model, self.data, self.substeps, self._arena_geom,
+                                      self._run_hooks if self._hooks else None)
         self.contact_substeps = hits
         self.collided = hits > 0
         if self.noise:
@@ -121,24 +180,12 @@ class MujocoSimulator(Simulator):
 
     def pose(self) -> np.ndarray:
         """(x, y, θ) of the chassis frame (mid-axle), θ wrapped to [-π, π)."""
-        q = self.data.qpos[self._qpos:self._qpos + 7]
-        return np.array([q[0], q[1], wrap_angle(yaw_of(q[3:7]))])
+        return chassis_pose(self.data, self._qpos)
 
     def inject_pose_noise(self, w: np.ndarray) -> None:
         """Shift the chassis by (Δx, Δy) and turn it by Δθ about the vertical through its
-        frame origin; the velocity turns with it, so the body-frame motion is kept."""
-        q = self.data.qpos[self._qpos:self._qpos + 7]
-        q[0] += w[0]
-        q[1] += w[1]
-        half = 0.5 * float(w[2])
-        turn = np.array([math.cos(half), 0.0, 0.0, math.sin(half)])
-        quat = np.empty(4)
-        mujoco.mju_mulQuat(quat, turn, q[3:7].copy())
-        q[3:7] = quat / np.linalg.norm(quat)
-        vel = self.data.qvel[self._qvel:self._qvel + 2]  # free joint: world-frame linear
-        c, s = math.cos(w[2]), math.sin(w[2])
-        vel[:] = (c * vel[0] - s * vel[1], s * vel[0] + c * vel[1])
-        mujoco.mj_forward(self.model, self.data)
+        frame origin; the velocity turns with it (:func:`inject_pose_noise`)."""
+        inject_pose_noise(self.model, self.data, self._qpos, self._qvel, w)
 
     def wheel_speeds(self) -> np.ndarray:
         """Measured (ω_left, ω_right) [rad/s] of the wheel joints."""
@@ -147,13 +194,7 @@ class MujocoSimulator(Simulator):
     def twist(self) -> np.ndarray:
         """Measured body twist (v, ω): forward speed of the chassis frame [m/s] and yaw rate
         [rad/s], from the physics state (not from the wheels)."""
-        d = self.data
-        th = self.pose()[2]
-        lin = d.qvel[self._qvel:self._qvel + 3]
-        ang_local = d.qvel[self._qvel + 3:self._qvel + 6]
-        rot = d.xmat[self.model.body("base").id].reshape(3, 3)
-        yaw_rate = float((rot @ ang_local)[2])
-        return np.array([math.cos(th) * lin[0] + math.sin(th) * lin[1], yaw_rate])
+        return chassis_twist(self.model, self.data, self._qpos, self._qvel)
 
     def add_frame_hook(self, period_s: float, callback: FrameHook) -> None:
         """Call ``callback(self)`` at physics times 0, period, 2·period, … (the first
