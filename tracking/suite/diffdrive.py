@@ -11,12 +11,12 @@ trajectory, bit for bit.
 
 Action (``action_spec``), shape (2,), float64:
 
-=====  =======================  ============================  ==========================
-index  physical tasks            ``*_normalised`` tasks         meaning
-=====  =======================  ============================  ==========================
-0      v in ``robot.v_range``    a in [-1, 1] -> v affinely      forward speed [m/s]
-1      ω in ``robot.w_range``    a in [-1, 1] -> ω affinely      yaw rate [rad/s]
-=====  =======================  ============================  ==========================
+=====  ======================  ==========================  ====================
+index  physical-unit tasks     ``*_normalised`` tasks      meaning
+=====  ======================  ==========================  ====================
+0      v in ``robot.v_range``  a in [-1, 1], v affinely    forward speed [m/s]
+1      ω in ``robot.w_range``  a in [-1, 1], ω affinely    yaw rate [rad/s]
+=====  ======================  ==========================  ====================
 
 Actions outside the bounds are clipped to them (as MuJoCo clamps ``ctrl``); a non-finite or
 misshapen action is a ``ValueError``. Wheel speeds beyond the motors' range are scaled down
@@ -203,8 +203,9 @@ class _Plant:
 class Physics(mujoco.Physics):
     """Physics of the ``diffdrive`` domain, with named accessors for the robot and its
     arena. ``step`` is the MuJoCo plant's: plain ``mj_step``s with the contacts counted
-    (``contact_substeps``); ``after_substep`` (None or a callable taking the physics) is
-    called after each physics step, for videos of the motion between control steps."""
+    (``contact_substeps``), so the Environment's ``legacy_step`` has no effect here;
+    ``after_substep`` (None or a callable taking the physics) is called after each
+    physics step, for videos of the motion between control steps."""
 
     after_substep = None
     contact_substeps = 0  # physics steps of the last ``step`` with an arena contact
