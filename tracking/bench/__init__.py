@@ -9,6 +9,7 @@ BENCHES: list[str] = [
     "tracking.bench.cec",
     "tracking.bench.gpi",
     "tracking.bench.mujoco",
+    "tracking.bench.suite",
     "tracking.bench.sweep",
 ]
 
