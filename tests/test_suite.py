@@ -13,7 +13,7 @@ import pytest
 from dm_control.rl import control
 
 from tracking import suite
-from tracking.controllers import CONTROLLERS, make_controller
+from tracking.controllers import make_controller
 from tracking.errors import OptionError, ScenarioError
 from tracking.model import stage_cost
 from tracking.run import run
@@ -360,14 +360,16 @@ def test_physics_renders_from_two_cameras():
 
 @pytest.fixture(scope="module")
 def gpi_policy(tmp_path_factory):
-    """A small GPI policy of the default scenario, solved once for the module."""
+    """A small GPI policy of the default scenario as the MuJoCo plant sees it (the chassis
+    footprint as robot radius), solved once for the module."""
     from tracking.gpi import solve_policy
     from tracking.gpi.options import GPIOptions
     from tracking.gpi.policy_file import save_policy
 
     options = GPIOptions(n_xy=15, xy_center_spacing=0.08, n_theta=12,
                          theta_center_spacing=0.3, n_v=5, n_w=7, cache=False)
-    data, _, _ = solve_policy(load_scenario("lissajous"), options)
+    plant = MujocoSimulator(load_scenario("lissajous"), noise=False)
+    data, _, _ = solve_policy(plant.scenario, options)
     path = tmp_path_factory.mktemp("gpi") / "small.npz"
     save_policy(path, data)
     return path
@@ -382,8 +384,7 @@ def controller_and_cli_sets(name, request):
 
 @pytest.mark.parametrize("name", [
     "baseline", "gpi",
-    pytest.param("cec", marks=pytest.mark.skipif(
-        "cec" not in CONTROLLERS, reason="the CEC controller (issue 4) is not merged here")),
+    "cec",
 ])
 def test_rollout_on_lissajous_reaches_the_tracking_error_of_tracking_run(name, request, cli,
                                                                           tmp_path):

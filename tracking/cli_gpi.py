@@ -8,6 +8,7 @@ import resource
 from tracking.cli import check_outputs, parse_sets
 from tracking.cli_run import add_problem_arguments
 from tracking.errors import UserError
+from tracking.sim import SIMULATORS, make_simulator
 
 
 def register(sub) -> None:
@@ -22,6 +23,9 @@ def register(sub) -> None:
                         "and write the grid, value function, policy, options and scenario "
                         "fingerprint to a .npz file. Grid options: --set gpi.KEY=VALUE.")
     add_problem_arguments(s)
+    s.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
+                   help="solve the problem as this plant sees it (mujoco: the chassis "
+                   "footprint as robot radius), for `tracking run --sim` (default: kinematic)")
     s.add_argument("--out", required=True, metavar="PATH", help="the policy file to write")
     s.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -40,12 +44,15 @@ def cmd_solve(args: argparse.Namespace) -> int:
         raise UserError(f"--out {args.out}: a policy file name must end in .npz")
     check_outputs({"--out": args.out}, args.force)
     scenario_sets, option_sets = parse_sets(args.set)
-    unknown = sorted(set(option_sets) - {"gpi"})
+    unknown = sorted(set(option_sets) - {"gpi", args.sim})
     if unknown:
         raise UserError(f"--set {unknown[0]}.*: `gpi solve` takes only scenario values and "
-                        "gpi.* options")
-    scenario = load_scenario(args.scenario, scenario_sets)
+                        "gpi.* options (and those of --sim)")
     options = build_options(GPIOptions, "gpi", option_sets.get("gpi"))
+    plant = make_simulator(args.sim, load_scenario(args.scenario, scenario_sets), noise=False,
+                           options=option_sets.get(args.sim))
+    scenario = plant.scenario
+    plant.close()
     callback, bar = tqdm_progress(disable=True if args.quiet else None)
     try:
         data, sol, problem = solve_policy(scenario, options, callback)

@@ -54,6 +54,7 @@ class RunResult:
             "seed": self.seed,
             "steps": self.steps,
             "metrics": self.metrics,
+            "robot_radius": self.scenario.robot.radius,
             "scenario_fingerprint": self.scenario.fingerprint(),
             "wall_time_s": self.wall_time_s,
             "controller_info": self.controller_info,
@@ -64,7 +65,8 @@ class RunResult:
         m = self.metrics
         return "\n".join([
             f"{self.controller} on {self.scenario.name} ({self.sim}, noise "
-            f"{'on' if self.noise else 'off'}, seed {self.seed}, {self.steps} steps)",
+            f"{'on' if self.noise else 'off'}, seed {self.seed}, {self.steps} steps, "
+            f"robot radius {self.scenario.robot.radius:.3f} m)",
             f"Total time: {self.wall_time_s:.3f} s",
             f"Average iteration time: {m['step_time_ms']['mean']:.3f} ms "
             f"(median {m['step_time_ms']['median']:.3f}, p99 {m['step_time_ms']['p99']:.3f})",
@@ -94,7 +96,12 @@ def run(
     record_plans: bool = False,
     progress: bool = False,
 ) -> RunResult:
-    """Run ``controller`` on ``simulator`` for the scenario's steps and measure it."""
+    """Run ``controller`` on ``simulator`` for the scenario's steps and measure it.
+
+    The plant's view of the problem is used throughout: ``simulator.scenario``, which is
+    ``scenario`` itself except where the plant has a body larger than ``robot.radius``
+    (MuJoCo), so the controller avoids, and the metrics measure, the real footprint."""
+    scenario = simulator.scenario
     K = scenario.steps
     refs = scenario.reference.sample(np.arange(K + 1))
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max

@@ -184,3 +184,16 @@ def footprint_radius(model: mujoco.MjModel) -> float:
             reach = np.linalg.norm(centre[:2]) + model.geom_rbound[g]
         radius = max(radius, float(reach))
     return radius
+
+
+def with_footprint(scenario: Scenario, model: mujoco.MjModel) -> Scenario:
+    """The scenario as a plant with this body sees it: ``robot.radius`` raised to the model's
+    footprint radius when the scenario's is smaller (the report's point robot, radius 0, is
+    a 0.098 m chassis here), so controllers keep the body clear and clearance metrics are
+    the body's. A larger scenario radius is kept."""
+    import dataclasses
+
+    fp = footprint_radius(model)
+    if scenario.robot.radius >= fp:
+        return scenario
+    return dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, radius=fp))

@@ -26,6 +26,9 @@ class Simulator(ABC):
     """A plant: ``reset(seed)`` gives the start state, ``step(u)`` advances one control
     period ``scenario.dt`` and gives the new state ``(px, py, θ)``, θ wrapped to [-π, π).
 
+    ``scenario`` is the problem as this plant realises it: a plant with a body may raise
+    ``robot.radius`` to its footprint (MuJoCo does), and the run loop uses it.
+
     After each ``step``, ``collided`` says whether the robot touched an obstacle or a wall
     during that step. Noise, when on, comes from a numpy Generator seeded in ``reset``, so
     one seed gives one run, bit for bit.

@@ -29,7 +29,14 @@ from tracking.model import wrap_angle
 from tracking.scenario import Scenario
 from tracking.sim.base import Simulator
 from tracking.wheels import WheelGeometry
-from tracking.world import BASE_BODY, BASE_JOINT, WorldGeoms, build_model, footprint_radius
+from tracking.world import (
+    BASE_BODY,
+    BASE_JOINT,
+    WorldGeoms,
+    build_model,
+    footprint_radius,
+    with_footprint,
+)
 
 FrameHook = Callable[["MujocoSimulator"], None]
 
@@ -130,6 +137,7 @@ class MujocoSimulator(Simulator):
                  options: MujocoOptions | None = None):
         super().__init__(scenario, noise, options)
         self.model = build_model(scenario)
+        self.scenario = with_footprint(scenario, self.model)
         if self.options.timestep is not None:
             self.model.opt.timestep = self.options.timestep
         ts = float(self.model.opt.timestep)
@@ -174,8 +182,8 @@ class MujocoSimulator(Simulator):
     @property
     def footprint_radius(self) -> float:
         """Ground-plane radius [m] of the robot's collision geoms about the tracked point
-        (:func:`tracking.world.footprint_radius`): 0.098 m for models/diffdrive.xml. Pass it
-        as ``--set robot.radius=...`` to count clearance for the chassis, not a point."""
+        (:func:`tracking.world.footprint_radius`): 0.098 m for models/diffdrive.xml.
+        ``self.scenario.robot.radius`` is at least this (:func:`with_footprint`)."""
         return footprint_radius(self.model)
 
     def pose(self) -> np.ndarray:

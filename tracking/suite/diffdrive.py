@@ -87,6 +87,7 @@ from tracking.world import (
     WorldGeoms,
     build_model,
     footprint_radius,
+    with_footprint,
 )
 
 SUITE = containers.TaggedTasks()
@@ -118,6 +119,7 @@ def _environment(scenario: Scenario, noise: bool, normalised: bool, time_limit: 
             raise OptionError(f"environment_kwargs.{key}", "the control period is the "
                               "scenario's time.dt; set it there")
     physics = Physics.from_scenario(scenario)
+    scenario = with_footprint(scenario, physics.model.ptr)
     task = Track(scenario, noise=noise, normalised_actions=normalised, random=random,
                  **task_options)
     try:
