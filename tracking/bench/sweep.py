@@ -16,7 +16,7 @@ def register(sub) -> None:
     p.add_argument("--controller", default=None,
                    help="controller to sweep (default: cec if available, else baseline)")
     p.add_argument("--sim", default="kinematic")
-    p.add_argument("--runs", type=int, default=8, help="runs per timed sweep (seeds)")
+    p.add_argument("--runs", type=int, default=24, help="runs per timed sweep (seeds)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 2,
                    help="the parallel worker count compared with 1 (default: cores)")
     p.add_argument("--repeats", type=int, default=3, help="timed sweeps per worker count")
