@@ -78,9 +78,15 @@ def main() -> None:
             f"{_ci(m['tracking_error'])} | {_ci(m['position_rmse'], 3)} | "
             f"{m['collisions']['mean']:.2f} | {hit}/{a['n']} | "
             f"{m['solver_failures']['mean']:.2f} |")
-    note = (f"\n\nMeasured by `python scripts/report_table.py` ({machine()}); noise on: "
-            f"{len(seeds)} seeds, mean ± 95 % CI.")
-    off, on = "\n".join(off_lines) + note, "\n".join(on_lines) + note
+    where = f"Measured by `python scripts/report_table.py` ({machine()})"
+    off = "\n".join(off_lines) + (
+        f"\n\n{where}: one run per row, noise off except the report's last row (noise on, "
+        "seed 0). Collisions are steps with negative clearance: with no margin the plan may "
+        "graze an obstacle.")
+    on = "\n".join(on_lines) + (
+        f"\n\n{where}: {len(seeds)} seeds, mean ± 95 % CI. With no safety margin (the "
+        "report's formulation) noise pushes the robot into obstacles in most seeds; the "
+        "project's default `cec.margin` = 0.15 m has none (see the comparison below).")
     print(off, "\n", on, sep="\n")
     if args.update_readme:
         splice_readme("report-table", off)
