@@ -62,6 +62,14 @@ def test_set_overrides_reach_the_scenario_and_the_controller(cli, tmp_path):
     (("--set", "novalue"), "expected KEY=VALUE"),
     (("--controller", "magic"), "invalid choice"),
     (("--plot", "out.txt"), ".png, .pdf or .svg"),
+    (("--seed", "-1"), "--seed: must be >= 0"),
+    (("--set", "baseline.k_w=nan"), "baseline.k_w: must be a finite number"),
+    (("--set", "cec.horizn=5"), "cec.horizn: unknown option"),  # checked though unused
+    (("--set", "video.camera=side"), "video.camera: must be one of"),
+    (("--set", "time.dt=1e-300"), "more than 10,000,000"),
+    (("--json", "same.png", "--plot", "same.png"), "the same file as --json"),
+    (("--controller", "gpi", "--policy", "a.npz", "--set", "gpi.policy=b.npz"),
+     "name different files"),
 ])
 def test_bad_options_exit_2_with_one_line(cli, tmp_path, monkeypatch, args, words):
     monkeypatch.chdir(tmp_path)
@@ -112,3 +120,27 @@ def test_console_errors_carry_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"tracking run: error: {bad}: cost.q: must be > 0, got -3"
     assert proc.stdout == ""
+
+
+def test_an_output_folder_that_cannot_be_made_is_refused_before_the_run(cli, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    code, out, err = cli("run", "--json", blocker / "sub" / "r.json")
+    assert code == 2 and "cannot create the folder" in err and out == ""
+
+
+def test_a_csv_path_given_with_set_is_relative_to_the_working_folder(cli, tmp_path,
+                                                                      monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine.csv").write_text("t,x,y\n0,1.5,0\n10,1.5,1\n")
+    out = tmp_path / "r.json"
+    code, _, err = cli("run", "--set", "reference.kind=csv", "--set", "reference.path=mine.csv",
+                       "--set", "time.duration=5", "--quiet", "--json", out)
+    assert code == 0, err
+    code, _, err = cli("run", "--set", "reference.kind=csv", "--set", "reference.path=no.csv")
+    assert code == 2 and str(tmp_path / "no.csv") in err
+
+
+def test_a_mujoco_start_where_the_chassis_does_not_fit_is_refused(cli):
+    code, _, err = cli("run", "--sim", "mujoco", "--set", "robot.start=[2.95, 0.0, 1.57]")
+    assert code == 2 and "robot.start" in err and "chassis does not fit" in err

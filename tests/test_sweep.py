@@ -152,3 +152,30 @@ def test_sweep_cli_rejects_bad_keys_before_running(cli, tmp_path):
     assert not (tmp_path / "x").exists()
     code, _, err = cli("sweep", "--grid", "nope.k=1", "--out", tmp_path / "x")
     assert code == 2 and "unknown key" in err
+
+
+def test_report_keeps_zero_means_and_picks_the_best_by_the_metrics_direction():
+    from tracking.sweep.report import best_record
+
+    def rec(name, mean):
+        return {"name": name, "metrics": {"collisions": {"mean": mean, "ci95": None},
+                                          "min_clearance": {"mean": mean, "ci95": None}}}
+
+    recs = [rec("none", None), rec("zero", 0.0), rec("some", 2.0)]
+    assert best_record(recs, "collisions")["name"] == "zero"
+    assert best_record(recs, "min_clearance")["name"] == "some"
+
+
+@pytest.mark.parametrize("spec_text", ['{"grid": 5}', "[1]", '{"grid": [["cost.q"]]}'])
+def test_report_on_a_damaged_sweep_file_is_one_clear_error(cli, tmp_path, spec_text):
+    (tmp_path / "sweep.json").write_text(spec_text)
+    (tmp_path / "runs.jsonl").write_text('{"task_id": "x"}\n')
+    code, _, err = cli("report", tmp_path)
+    assert code == 2 and err.count("\n") == 1 and "not a sweep definition" in err
+
+
+def test_sweep_checks_what_only_the_plant_can_before_running(cli, tmp_path):
+    code, _, err = cli("sweep", "--sims", "mujoco", "--grid", "mujoco.timestep=0.003",
+                       "--out", tmp_path / "x", "--no-progress")
+    assert code == 2 and "not a whole number of physics steps" in err
+    assert not (tmp_path / "x").exists()

@@ -65,16 +65,60 @@ def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[
     return scenario, options
 
 
+def check_option_sets(option_sets: dict[str, dict[str, Any]]) -> None:
+    """Validate the ``--set`` options of every namespace given, used by this run or not, so
+    a typo in ``cec.horizn`` is an error even when the run is the baseline's."""
+    from tracking.controllers import CONTROLLERS, controller_class
+    from tracking.options import build_options
+    from tracking.sim import SIMULATORS, simulator_class
+
+    for ns, values in option_sets.items():
+        if ns in CONTROLLERS:
+            build_options(controller_class(ns).Options, ns, values)
+        elif ns in SIMULATORS:
+            build_options(simulator_class(ns).Options, ns, values)
+        elif ns == "video":
+            from tracking.render import VideoOptions
+
+            build_options(VideoOptions, ns, values)
+
+
+def seed(text: str) -> int:
+    """argparse type of a noise seed: a whole number >= 0 (numpy's seeds are)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
 def check_outputs(paths: dict[str, str | None], force: bool) -> None:
-    """Refuse, before any work, to overwrite a user's existing file without ``--force``."""
+    """Before any work: refuse to overwrite a user's existing file without ``--force``, to
+    write two outputs to one path, or to write where no file can be made (the folder is
+    created when missing, as writing would)."""
+    seen: dict[Path, str] = {}
     for flag, path in paths.items():
         if path is None:
             continue
         p = Path(path)
+        key = p.resolve()
+        if key in seen:
+            raise UserError(f"{flag} {path}: the same file as {seen[key]}")
+        seen[key] = flag
         if p.is_dir():
             raise UserError(f"{flag} {path}: is a directory")
         if p.exists() and not force:
             raise UserError(f"{flag} {path}: file exists (pass --force to overwrite)")
+        parent = p.parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"{flag} {path}: cannot create the folder {parent}: "
+                            f"{exc.strerror or exc}") from None
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise UserError(f"{flag} {path}: the folder {parent} is not writable")
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:

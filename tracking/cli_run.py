@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracking.cli import check_outputs, parse_sets, write_json_atomic
+from tracking.cli import check_option_sets, check_outputs, parse_sets, seed, write_json_atomic
 from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
 from tracking.scenario import builtin_names, load_scenario
@@ -30,7 +30,7 @@ def register(sub) -> None:
     p.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="the plant (default: kinematic)")
     add_problem_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the motion noise (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the motion noise (default: 0)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
     p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
@@ -59,6 +59,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.plot and not args.plot.lower().endswith((".png", ".pdf", ".svg")):
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
+    check_option_sets(option_sets)
     video_options = None
     if args.video:
         from tracking.options import build_options
@@ -69,6 +70,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.policy is not None:
         if args.controller != "gpi":
             raise UserError("--policy: only for --controller gpi")
+        if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
+            raise UserError("--policy and --set gpi.policy name different files: give one")
         option_sets.setdefault("gpi", {})["policy"] = args.policy
     controller = make_controller(args.controller, option_sets.get(args.controller))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,

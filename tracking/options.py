@@ -4,6 +4,7 @@ raising :class:`OptionError`; this module checks names and types."""
 
 from __future__ import annotations
 
+import math
 import types
 import typing
 from dataclasses import fields, is_dataclass
@@ -53,6 +54,8 @@ def _coerce(value: Any, typ: Any, key: str) -> Any:
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise OptionError(key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise OptionError(key, f"must be a finite number, got {value!r}")
         return float(value)
     if typ is str:
         if not isinstance(value, str):
@@ -81,9 +84,3 @@ def build_options(cls: type[T], namespace: str, values: dict[str, Any] | None = 
         if not exc.key.startswith(namespace + "."):
             raise OptionError(f"{namespace}.{exc.key}", exc.reason) from None
         raise
-
-
-def describe(cls: type) -> list[tuple[str, str, Any]]:
-    """(name, type, default) for every option, for help texts."""
-    hints = typing.get_type_hints(cls)
-    return [(f.name, str(hints[f.name]), f.default) for f in fields(cls) if f.init]

@@ -55,8 +55,8 @@ class VideoOptions:
             v = getattr(self, key)
             if not 16 <= v <= 4096 or v % 2:
                 raise OptionError(key, f"must be an even number of pixels in [16, 4096], got {v}")
-        if not 0.0 < self.fps <= 240.0:
-            raise OptionError("fps", f"must be in (0, 240], got {self.fps}")
+        if not 1.0 <= self.fps <= 240.0:
+            raise OptionError("fps", f"must be in [1, 240], got {self.fps}")
         if not self.speed > 0.0:
             raise OptionError("speed", f"must be > 0, got {self.speed}")
         if self.msaa not in (0, 2, 4, 8):

@@ -19,6 +19,7 @@ from tracking.reference import KINDS, CsvReference, Reference
 
 BUILTIN_DIR = Path(__file__).parent / "scenarios"
 SET_SOURCE = "--set"
+MAX_STEPS = 10_000_000  # a run's arrays stay well inside memory
 
 
 @dataclass(frozen=True)
@@ -207,6 +208,9 @@ def scenario_from_dict(
 
     dt = r.number("time", "dt", 0.5, positive=True)
     duration = r.number("time", "duration", 120.0, positive=True)
+    if duration / dt > MAX_STEPS:
+        r.fail("time", "duration", f"{duration} s of dt = {dt} s is {duration / dt:.3g} steps, "
+               f"more than {MAX_STEPS:,}")
     if abs(duration / dt - round(duration / dt)) > 1e-9 * max(1.0, duration / dt):
         r.fail("time", "duration", f"{duration} s is not a whole number of dt = {dt} s steps")
 
@@ -237,19 +241,27 @@ def scenario_from_dict(
 
     reference = r.reference(ref_cls, ref_defaults, dt, base_dir or Path.cwd())
 
-    clear = arena.clearances(np.array(robot.start[:2]), robot.radius)
-    if clear.min() < 0.0:
-        i = int(np.argmin(clear))
-        what = (f"inside obstacle {i + 1} {list(obstacles[i])}" if i < len(obstacles)
-                else f"outside the arena bounds {list(bounds)}")
-        extra = f" (footprint radius {robot.radius} included)" if robot.radius > 0 else ""
-        r.fail("robot", "start", f"{list(robot.start[:2])} is {what}{extra}")
+    problem = start_problem(robot, arena)
+    if problem:
+        r.fail("robot", "start", problem)
 
     name = r.get(None, "name", "scenario", str)
     return Scenario(
         name=name, time=TimeConfig(dt, duration), robot=robot, noise=NoiseConfig(tuple(sigma)),
         reference=reference, arena=arena, cost=cost, source=source,
     )
+
+
+def start_problem(robot: RobotConfig, arena: ArenaConfig) -> str | None:
+    """Why the start pose is not in free space (footprint radius included), or None."""
+    clear = arena.clearances(np.array(robot.start[:2]), robot.radius)
+    if clear.min() >= 0.0:
+        return None
+    i = int(np.argmin(clear))
+    what = (f"inside obstacle {i + 1} {list(arena.obstacles[i])}" if i < len(arena.obstacles)
+            else f"outside the arena bounds {list(arena.bounds)}")
+    extra = f" (footprint radius {robot.radius:g} m included)" if robot.radius > 0 else ""
+    return f"{list(robot.start[:2])} is {what}{extra}"
 
 
 def _schema(ref_defaults: dict[str, Any]) -> dict[str, set[str]]:
@@ -381,8 +393,11 @@ class _Reader:
             else:
                 vals[key] = self.number("reference", key, default)
         if cls is CsvReference:
-            src = SET_SOURCE if "reference.path" in self.overrides else self.source
-            return CsvReference.load(vals["path"], vals["periodic"], base_dir, src, dt)
+            # a path given with --set is the user's, relative to where they are
+            from_set = "reference.path" in self.overrides
+            src = SET_SOURCE if from_set else self.source
+            where = Path.cwd() if from_set else base_dir
+            return CsvReference.load(vals["path"], vals["periodic"], where, src, dt)
         if cls.kind == "circle" and vals["radius"] <= 0:
             self.fail("reference", "radius", f"must be > 0, got {vals['radius']}")
         return cls(**vals, dt=dt)

@@ -193,7 +193,15 @@ def with_footprint(scenario: Scenario, model: mujoco.MjModel) -> Scenario:
     the body's. A larger scenario radius is kept."""
     import dataclasses
 
+    from tracking.errors import ScenarioError
+    from tracking.scenario import start_problem
+
     fp = footprint_radius(model)
     if scenario.robot.radius >= fp:
         return scenario
-    return dataclasses.replace(scenario, robot=dataclasses.replace(scenario.robot, radius=fp))
+    robot = dataclasses.replace(scenario.robot, radius=fp)
+    problem = start_problem(robot, scenario.arena)
+    if problem:
+        raise ScenarioError(scenario.source, "robot.start",
+                            f"{problem}: the MuJoCo chassis does not fit there")
+    return dataclasses.replace(scenario, robot=robot)

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from tracking.cli import check_outputs, parse_sets, write_json_atomic
+from tracking.cli import check_outputs, parse_sets, seed, write_json_atomic
 from tracking.cli_run import add_problem_arguments
 from tracking.controllers import make_controller
 from tracking.controllers.cec_naive import NaiveCecController, NaiveCecOptions
@@ -26,7 +26,7 @@ def register(sub) -> None:
         "scenario, seed and noise; print median and p99 controller time per step for each "
         "and their ratio. Timings are wall time of the controller call alone.")
     add_problem_arguments(p)
-    p.add_argument("--seed", type=int, default=0, help="seed of the motion noise (default: 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the motion noise (default: 0)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=False,
                    help="motion noise (default: off, as in the report's timed runs)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (naive_ms, fast_ms, "

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from tracking.cli import check_outputs, write_json_atomic
+from tracking.cli import check_outputs, seed, write_json_atomic
 
 
 def register(sub) -> None:
@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--task", default="lissajous_noisy",
                    help="a task of the diffdrive domain (default: lissajous_noisy)")
     p.add_argument("--episodes", type=int, default=5, help="episodes timed (default: 5)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the actions and the noise")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the actions and the noise")
     p.add_argument("--json", metavar="PATH", help="write the figures here")
     p.add_argument("--force", action="store_true", help="overwrite --json")
     p.set_defaults(func=cmd_bench)

@@ -37,7 +37,8 @@ class CsvReference(Reference):
             with open(file, newline="") as fh:
                 rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
         except FileNotFoundError:
-            raise ScenarioError(source, key, f"file not found: {path}") from None
+            raise ScenarioError(source, key,
+                                f"file not found: {path} (looked for {file})") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise ScenarioError(source, key, f"cannot read {path}: {exc}") from None
         if not rows:

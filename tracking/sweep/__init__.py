@@ -16,11 +16,9 @@ __all__ = ["SweepSpec", "SweepStore", "Task", "aggregate", "parse_grid", "parse_
 def validate(spec: SweepSpec) -> None:
     """Check every configuration's scenario and options before any run starts, so a typo
     is one clear error now rather than a column of failed rows later."""
-    from tracking.cli import parse_sets
-    from tracking.controllers import controller_class
-    from tracking.options import build_options
+    from tracking.cli import check_option_sets, parse_sets
     from tracking.scenario import load_scenario
-    from tracking.sim import simulator_class
+    from tracking.sim import make_simulator
 
     seen = set()
     for task in spec.tasks():
@@ -28,11 +26,11 @@ def validate(spec: SweepSpec) -> None:
             continue
         seen.add((task.controller, task.sim, task.settings))
         scenario_sets, option_sets = parse_sets(task.set_items())
-        load_scenario(task.scenario, scenario_sets)
-        c = controller_class(task.controller)
-        build_options(c.Options, task.controller, option_sets.get(task.controller))
-        s = simulator_class(task.sim)
-        build_options(s.Options, task.sim, option_sets.get(task.sim))
+        scenario = load_scenario(task.scenario, scenario_sets)
+        check_option_sets(option_sets)
+        # building the plant checks what only it can (MuJoCo: dt against its timestep)
+        make_simulator(task.sim, scenario, noise=task.noise,
+                       options=option_sets.get(task.sim)).close()
 
 
 def run_sweep(

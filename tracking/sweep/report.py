@@ -20,6 +20,24 @@ TABLE_METRICS = [
 ]
 
 
+# Metrics where a larger value is better; for every other one smaller is better.
+HIGHER_IS_BETTER = {"min_clearance"}
+
+
+def _value(stat: dict[str, Any], key: str, missing: float) -> float:
+    """A statistic, ``missing`` when it is undefined (None), zero kept as zero."""
+    v = stat[key]
+    return missing if v is None else float(v)
+
+
+def best_record(recs: list[dict[str, Any]], metric: str) -> dict[str, Any]:
+    """The configuration with the best mean of ``metric`` (larger is better only for
+    HIGHER_IS_BETTER); configurations with no finished run come last."""
+    sign = -1.0 if metric in HIGHER_IS_BETTER else 1.0
+    return min(recs, key=lambda r: (r["metrics"][metric]["mean"] is None,
+                                    sign * _value(r["metrics"][metric], "mean", 0.0)))
+
+
 def load_sweep(sweep_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     d = Path(sweep_dir)
     try:
@@ -28,6 +46,14 @@ def load_sweep(sweep_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, An
         raise UserError(f"{d}: not a sweep directory (no sweep.json)") from None
     except (OSError, json.JSONDecodeError) as exc:
         raise UserError(f"{d}/sweep.json: unreadable: {exc}") from None
+    ok = (isinstance(spec, dict) and isinstance(spec.get("grid"), list)
+          and all(isinstance(g, list) and len(g) == 2 and isinstance(g[0], str)
+                  for g in spec["grid"])
+          and all(isinstance(spec.get(k), list) and spec.get(k)
+                  for k in ("controllers", "sims", "seeds"))
+          and isinstance(spec.get("scenario"), str) and isinstance(spec.get("noise"), bool))
+    if not ok:
+        raise UserError(f"{d}/sweep.json: not a sweep definition written by `tracking sweep`")
     rows = read_rows(d / "runs.jsonl")
     if not rows:
         raise UserError(f"{d}: the sweep has no finished runs yet")
@@ -95,8 +121,8 @@ def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
             for other, recs in groups.items():
                 xs = [json.loads(json.dumps(r[key])) for r in recs]
                 x = np.array(xs, float) if numeric else np.arange(len(xs))
-                mean = np.array([r["metrics"][metric]["mean"] or np.nan for r in recs], float)
-                ci = np.array([r["metrics"][metric]["ci95"] or 0.0 for r in recs], float)
+                mean = np.array([_value(r["metrics"][metric], "mean", np.nan) for r in recs])
+                ci = np.array([_value(r["metrics"][metric], "ci95", 0.0) for r in recs])
                 order = np.argsort(x)
                 label = series + (f" ({', '.join(others)} = {other})" if others else "")
                 line, = ax.plot(x[order], mean[order], "o-", label=label)
@@ -119,10 +145,10 @@ def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
         labels, means, cis = [], [], []
         for series in series_list:
             recs = [r for r in agg if series_of(r) == series]
-            best = min(recs, key=lambda r: r["metrics"][metric]["mean"] or np.inf)
+            best = best_record(recs, metric)
             labels.append(series + ("" if len(recs) == 1 else "\n(best setting)"))
-            means.append(best["metrics"][metric]["mean"] or np.nan)
-            cis.append(best["metrics"][metric]["ci95"] or 0.0)
+            means.append(_value(best["metrics"][metric], "mean", np.nan))
+            cis.append(_value(best["metrics"][metric], "ci95", 0.0))
         ax.bar(range(len(labels)), means, yerr=cis, capsize=6,
                color=plt.cm.tab10(np.arange(len(labels)) % 10))
         ax.set_xticks(range(len(labels)), labels, fontsize=8)

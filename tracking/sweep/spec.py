@@ -37,11 +37,6 @@ class Task:
             sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    @property
-    def config(self) -> tuple:
-        """Everything but the seed: the rows of one configuration are aggregated."""
-        return (self.controller, self.sim, self.noise, self.settings)
-
     def set_items(self) -> list[str]:
         """The ``--set`` items of this run (fixed ones first, swept ones win)."""
         return [f"{k}={json.dumps(v)}" for k, v in (*self.fixed, *self.settings)]

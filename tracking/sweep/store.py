@@ -89,7 +89,12 @@ class SweepStore:
                 self.rows = {k: r for k, r in self.rows.items() if r.get("status") == "ok"}
         elif resume:
             raise UserError(f"--resume: {self.dir} holds no sweep to resume")
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"--out {self.dir}: cannot create it: {exc.strerror or exc}") from None
+        if not os.access(self.dir, os.W_OK | os.X_OK):
+            raise UserError(f"--out {self.dir}: is not writable")
         _write_atomic(spec_file, json.dumps(self.spec.to_json(), indent=2) + "\n")
         self._rewrite()
 
