@@ -6,14 +6,14 @@ from typing import Any
 
 import numpy as np
 
-from tracking.model import stage_cost, wrap_angle
+from tracking.model import error_state, stage_cost
 from tracking.scenario import Scenario
 
 
 def tracking_errors(states: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-row position error ‖p - r‖ [m] and wrapped heading error θ - α [rad]."""
-    pos = np.hypot(states[:, 0] - refs[:, 0], states[:, 1] - refs[:, 1])
-    return pos, wrap_angle(states[:, 2] - refs[:, 2])
+    e = error_state(states, refs)
+    return np.hypot(e[:, 0], e[:, 1]), e[:, 2]
 
 
 def tracking_error(states: np.ndarray, refs: np.ndarray) -> float:
@@ -32,7 +32,7 @@ def discounted_cost(scenario: Scenario, states, refs, controls) -> float:
     """Σ_{k=0..K-1} γ^k ℓ(e_k, u_k), the realised value of the report's objective."""
     c = scenario.cost
     K = len(controls)
-    e = np.column_stack([states[:K, :2] - refs[:K, :2], wrap_angle(states[:K, 2] - refs[:K, 2])])
+    e = error_state(states[:K], refs[:K])
     stage = stage_cost(e, controls, c.Q_matrix, c.q, c.R_matrix)
     return float(np.sum(c.gamma ** np.arange(K) * stage))
 

@@ -51,6 +51,14 @@ def wrap_angle(a: Any):
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def error_state(x: Any, ref: Any) -> np.ndarray:
+    """e = (p − r, wrap(θ − α)): states ``x`` against references ``ref`` (numpy, ``(..., 3)``),
+    the report's error state with the heading error wrapped to [-π, π)."""
+    e = np.asarray(x, dtype=float) - np.asarray(ref, dtype=float)
+    e[..., 2] = wrap_angle(e[..., 2])
+    return e
+
+
 def unicycle_step(x: Any, u: Any, dt: float, w: Any = None):
     """f(x, u, w): one Euler step of the differential-drive kinematics, plus noise ``w``.
 

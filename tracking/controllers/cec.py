@@ -39,7 +39,14 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.errors import OptionError
-from tracking.model import error_step, stage_cost, terminal_cost, unicycle_step, wrap_angle
+from tracking.model import (
+    error_state,
+    error_step,
+    stage_cost,
+    terminal_cost,
+    unicycle_step,
+    wrap_angle,
+)
 from tracking.scenario import Scenario
 
 SOLVERS = ("sqp", "ipopt")
@@ -294,8 +301,7 @@ class CecController(Controller):
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         pb, sc = self.problem, self.scenario
         ref = self.window(k)
-        e0 = np.array([state[0] - ref[0, 0], state[1] - ref[0, 1],
-                       wrap_angle(state[2] - ref[0, 2])])
+        e0 = error_state(state, ref[0])
         if not np.all(np.isfinite(e0)):
             return self._fallback(ref, None)
         warm = self._w is not None and self.options.warm_start

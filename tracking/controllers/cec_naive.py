@@ -11,7 +11,7 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.errors import OptionError
-from tracking.model import error_step, stage_cost, terminal_cost, wrap_angle
+from tracking.model import error_state, error_step, stage_cost, terminal_cost
 
 
 @dataclass(frozen=True)
@@ -42,8 +42,7 @@ class NaiveCecController(Controller):
         sc = self.scenario
         T = self.options.horizon
         ref = sc.reference.window(k, T + 1)
-        e0 = np.array([state[0] - ref[0, 0], state[1] - ref[0, 1],
-                       wrap_angle(state[2] - ref[0, 2])])
+        e0 = error_state(state, ref[0])
         c = sc.cost
 
         opti = ca.Opti()

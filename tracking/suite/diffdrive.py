@@ -70,7 +70,7 @@ from dm_control.utils import containers, rewards
 from dm_env import specs
 
 from tracking.errors import OptionError
-from tracking.model import stage_cost, wrap_angle
+from tracking.model import error_state, stage_cost, wrap_angle
 from tracking.scenario import ArenaConfig, Scenario, load_scenario
 from tracking.sim.base import draw_noise
 from tracking.sim.mujoco_sim import (
@@ -480,7 +480,7 @@ class Track(base.Task):
     def error(self, physics: Physics) -> np.ndarray:
         """The error state e_k = (p − r_k, wrap(θ − α_k)), world frame (the report's)."""
         pose, ref = physics.pose(), self.reference()
-        return np.array([pose[0] - ref[0], pose[1] - ref[1], wrap_angle(pose[2] - ref[2])])
+        return error_state(pose, ref)
 
     def tracking_error(self, physics: Physics) -> float:
         """‖p − r_k‖ + |wrap(θ − α_k)|: this step's term of the ``tracking_error`` metric."""
