@@ -29,7 +29,7 @@ from tracking._mujoco import GLError, gl_help, mujoco
 from tracking.errors import OptionError
 from tracking.model import wrap_angle
 from tracking.scenario import Scenario
-from tracking.world import BASE_JOINT, build_model
+from tracking.world import BASE_JOINT, build_model, yaw_quat
 
 CAMERAS = ("top", "overview", "follow")
 
@@ -194,10 +194,9 @@ class VideoRecorder:
         self._plan = None if plan is None else np.asarray(plan, dtype=float)
 
     def _pose(self, data: mujoco.MjData) -> np.ndarray:
-        adr = int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id])
-        q = data.qpos[adr:adr + 7]
-        w, x, y, z = q[3:7]
-        return np.array([q[0], q[1], math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))])
+        from tracking.sim.mujoco_sim import chassis_pose
+
+        return chassis_pose(data, int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id]))
 
     @staticmethod
     def _add(scene: mujoco.MjvScene, kind, size, pos, rgba) -> mujoco.MjvGeom | None:
@@ -283,7 +282,7 @@ class PoseReplay:
     def _show(self, pose: np.ndarray, t: float) -> None:
         q = self.data.qpos
         q[self._adr:self._adr + 3] = (pose[0], pose[1], self._z)
-        q[self._adr + 3:self._adr + 7] = (math.cos(pose[2] / 2), 0.0, 0.0, math.sin(pose[2] / 2))
+        q[self._adr + 3:self._adr + 7] = yaw_quat(pose[2])
         self.data.time = t
         mujoco.mj_kinematics(self.model, self.data)
         self.recorder.frame(self.data, t)

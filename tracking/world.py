@@ -51,6 +51,11 @@ def obstacle_name(i: int) -> str:
 WALL_NAMES = ("wall_xmin", "wall_xmax", "wall_ymin", "wall_ymax")
 
 
+def yaw_quat(theta: float) -> list[float]:
+    """The unit quaternion (w, x, y, z) of a rotation by ``theta`` about the world z axis."""
+    return [math.cos(theta / 2.0), 0.0, 0.0, math.sin(theta / 2.0)]
+
+
 def build_spec(scenario: Scenario, scene_xml: str | Path = SCENE_XML) -> mujoco.MjSpec:
     """The scene of ``scene_xml`` with the scenario's walls and obstacles added, the robot
     placed at the scenario's start (its ``qpos0``), the floor and cameras framed on the
@@ -100,7 +105,7 @@ def build_spec(scenario: Scenario, scene_xml: str | Path = SCENE_XML) -> mujoco.
     base = spec.body(BASE_BODY)
     x0, y0, th0 = scenario.robot.start
     base.pos = [x0, y0, base.pos[2]]
-    base.quat = [math.cos(th0 / 2.0), 0.0, 0.0, math.sin(th0 / 2.0)]
+    base.quat = yaw_quat(th0)
     return spec
 
 

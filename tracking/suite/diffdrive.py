@@ -88,6 +88,7 @@ from tracking.world import (
     build_model,
     footprint_radius,
     with_footprint,
+    yaw_quat,
 )
 
 SUITE = containers.TaggedTasks()
@@ -254,7 +255,7 @@ class Physics(mujoco.Physics):
         x, y, th = (float(v) for v in pose)
         q = self.data.qpos
         q[adr:adr + 3] = (x, y, self.model.qpos0[adr + 2])
-        q[adr + 3:adr + 7] = (math.cos(th / 2.0), 0.0, 0.0, math.sin(th / 2.0))
+        q[adr + 3:adr + 7] = yaw_quat(th)
         self.data.qvel[dof:dof + 6] = 0.0
 
     def twist(self) -> np.ndarray:
