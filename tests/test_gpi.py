@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -214,3 +216,129 @@ def test_lookahead_controls_stay_within_limits(small_policy):
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
     assert np.all(r.controls >= u_min) and np.all(r.controls <= u_max)
     assert ctrl.info()["gpi"]["policy_source"] == str(path)
+
+
+def test_episode_past_scenario_steps_keeps_tracking_the_periodic_reference():
+    from tracking import suite
+
+    env = suite.load("diffdrive", "lissajous", task_kwargs={"random": 0, "time_limit": 130})
+    ctrl = make_controller("gpi", dict(dataclasses.asdict(TINY), lookahead_v=5, lookahead_w=7))
+    r = suite.rollout(env, ctrl)
+    scenario = env.task.scenario
+    assert len(r.controls) == 260 > scenario.steps
+    k = 250  # past the end: the reference is sampled there, the slice is k mod period
+    ref = scenario.reference.sample([k])[0]
+    np.testing.assert_allclose(ctrl.error(k, ref + [0.1, 0.0, 0.0]), [0.1, 0.0, 0.0],
+                               atol=1e-12)
+    assert ctrl._slice(k) == k % ctrl.data.grid.period
+
+
+def test_finite_horizon_policy_holds_its_last_slice_past_the_end():
+    sc = load_scenario("circle", {"reference.speed": 1.0, "time.duration": 5.0})
+    assert sc.reference.period_steps is None
+    ctrl = make_controller("gpi", dataclasses.asdict(TINY))
+    ctrl.reset(sc)
+    assert not ctrl.data.grid.periodic and ctrl.data.grid.period == sc.steps
+    k = sc.steps + 7
+    state = sc.reference.sample([k])[0]
+    u = ctrl.act(k, state)
+    assert np.all(u >= sc.robot.u_min) and np.all(u <= sc.robot.u_max)
+    assert ctrl._slice(k) == sc.steps - 1
+    np.testing.assert_allclose(ctrl.error(k, state), 0.0, atol=1e-12)
+
+
+def test_reset_with_the_same_scenario_does_not_read_the_policy_file_again(small_policy,
+                                                                          tmp_path):
+    scenario, _, _, path = small_policy
+    copy = tmp_path / "copy.npz"
+    copy.write_bytes(path.read_bytes())
+    ctrl = make_controller("gpi", {"policy": str(copy)})
+    ctrl.reset(scenario)
+    first = ctrl.data
+    copy.unlink()
+    ctrl.reset(scenario)  # the same scenario: the policy in memory, the file not needed
+    assert ctrl.data is first
+    other = load_scenario("lissajous", {"cost.q": 20.0})
+    with pytest.raises(UserError, match="no such policy file"):
+        ctrl.reset(other)  # another scenario goes back to the file
+
+
+def test_reset_with_another_scenario_solves_its_own_policy():
+    sc = tiny_scenario()
+    other = load_scenario("circle", {"reference.speed": sc.reference.speed,
+                                     "noise.sigma": [0.2, 0.2, 0.3]})
+    ctrl = make_controller("gpi", dataclasses.asdict(TINY))
+    ctrl.reset(sc)
+    first = ctrl.data
+    ctrl.reset(sc)
+    assert ctrl.data is first  # not solved again
+    ctrl.reset(other)
+    assert ctrl.data is not first and ctrl.data.fingerprint == other.fingerprint()
+    ctrl.reset(sc)
+    assert ctrl.data.fingerprint == sc.fingerprint()
+
+
+def _craft(a: dict[str, np.ndarray], case: str) -> None:
+    if case == "values_as_strings":
+        a["values"] = a["values"].astype(str)
+    elif case == "version_text":
+        a["version"] = np.array("abc")
+    elif case == "period_zero":
+        a["period"] = np.array(0)  # with arrays of that shape: only the period is wrong
+        a["values"], a["policy"] = a["values"][:0], a["policy"][:0]
+        a["far_value"] = a["far_value"][:1]
+    elif case == "x_all_zeros":
+        a["x"] = np.zeros_like(a["x"])
+    elif case == "far_value_nan":
+        a["far_value"] = np.full_like(a["far_value"], np.nan)
+    elif case == "theta_reversed":
+        a["theta"] = a["theta"][::-1].copy()
+    elif case == "theta_beyond_pi":
+        a["theta"] = a["theta"] + (math.pi - a["theta"][-1])  # the last node at +π
+    elif case == "terminal_value_inf":
+        a["terminal_value"] = np.full_like(a["terminal_value"], np.inf)
+    elif case == "policy_index_too_large":
+        a["policy"] = np.full_like(a["policy"], 999)
+    elif case == "values_wrong_shape":
+        a["values"] = a["values"][:, :-1]
+
+
+CRAFTED = {"values_as_strings": "values", "version_text": "version",
+           "period_zero": "period", "x_all_zeros": "x nodes",
+           "far_value_nan": "far_value", "theta_reversed": "theta",
+           "theta_beyond_pi": "theta", "terminal_value_inf": "terminal_value",
+           "policy_index_too_large": "policy indices", "values_wrong_shape": "values shape"}
+
+
+@pytest.mark.parametrize("case", sorted(CRAFTED))
+def test_crafted_policy_file_is_refused_in_one_line(small_policy, tmp_path, case, capsys):
+    _, _, _, path = small_policy
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    _craft(arrays, case)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **arrays)
+    assert main(["run", "--controller", "gpi", "--policy", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0], err
+    assert CRAFTED[case] in err[0].split(str(bad), 1)[1], err  # says what is wrong
+
+
+def test_policy_file_mode_follows_the_umask(small_policy, tmp_path):
+    _, data, _, _ = small_policy
+    old = os.umask(0o027)
+    try:
+        save_policy(tmp_path / "a.npz", data)
+        os.umask(0o002)
+        save_policy(tmp_path / "b.npz", data)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.npz").stat().st_mode) == 0o640
+    assert stat.S_IMODE((tmp_path / "b.npz").stat().st_mode) == 0o664
+
+
+def test_bench_gpi_refuses_zero_seeds(small_policy, capsys):
+    _, _, _, path = small_policy
+    assert main(["bench", "gpi", "--seeds", "0", "--policy", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--seeds" in err[0]

@@ -105,8 +105,11 @@ def _runs(name: str, options: dict[str, Any] | None, scenario, seeds: int) -> di
 def cmd_bench(args: argparse.Namespace) -> int:
     from tracking.cli import check_outputs, parse_sets, write_json_atomic
     from tracking.controllers import CONTROLLERS
+    from tracking.errors import UserError
     from tracking.scenario import load_scenario
 
+    if args.seeds < 1 or args.solves < 1:
+        raise UserError("--seeds and --solves must be >= 1")
     check_outputs({"--json": args.json}, args.force)
     scenario_sets, option_sets = parse_sets(args.set)
     scenario = load_scenario(args.scenario, scenario_sets)
@@ -119,7 +122,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if policy is None:
             policy = str(Path(tmp) / "policy.npz")
             solves = []
-            for i in range(max(1, args.solves)):
+            for i in range(args.solves):
                 s = _solve_child(args.scenario, args.set, Path(policy))
                 solves.append(s)
                 print(f"solve {i + 1}/{args.solves}: {s['solve_time_s']:.1f} s (build "

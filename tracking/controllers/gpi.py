@@ -11,6 +11,14 @@ Online (``gpi.online``):
 
 When the error is off the grid for every control (lost), it falls back to steering at the
 reference point and counts a solver failure.
+
+An episode may run past ``scenario.steps`` (a longer ``time_limit`` in the dm_control
+suite): the reference is sampled on demand, and the time slice is ``k mod period`` for a
+periodic reference, the last slice (then the terminal value) for a finite horizon.
+
+The loaded or solved policy is kept between resets: a reset with the same scenario
+(fingerprint) reuses it without touching the disk, so a controller built once per worker
+costs one load, not one per run.
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracking.controllers.base import Controller
-from tracking.gpi import obtain_policy
+from tracking.gpi import PolicyData, obtain_policy
 from tracking.gpi.grid import (
     band_width,
     dense_from_periodic,
@@ -37,9 +45,19 @@ class GPIController(Controller):
     name = "gpi"
     Options = GPIOptions
 
+    def __init__(self, options: GPIOptions | None = None):
+        super().__init__(options)
+        # (scenario fingerprint, options) -> the policy obtained for them, kept for reuse
+        self._loaded: tuple[tuple[str, GPIOptions], tuple[PolicyData, GPIOptions, str]] | None
+        self._loaded = None
+
     def reset(self, scenario: Scenario) -> None:
         super().reset(scenario)
-        data, opts, source = obtain_policy(scenario, self.options)
+        key = (scenario.fingerprint(), self.options)
+        if self._loaded is None or self._loaded[0] != key:
+            self._loaded = None  # a failed load below must not leave the old policy
+            self._loaded = (key, obtain_policy(scenario, self.options))
+        data, opts, source = self._loaded[1]
         self.data, self.effective, self.source = data, opts, source
         g = data.grid
         sigma = np.asarray(scenario.noise.sigma, dtype=float)
@@ -53,7 +71,14 @@ class GPIController(Controller):
         self.U = np.stack(np.meshgrid(vf, wf, indexing="ij"), axis=-1)
         self.u_cost = control_cost(self.U, scenario.cost.R_matrix)
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
-        self.fallbacks = 0
+
+    def _ref(self, k: int) -> np.ndarray:
+        """The reference pose at step ``k``; the table grows (doubling) when an episode
+        runs past ``scenario.steps``."""
+        if k >= len(self.refs):
+            n = max(2 * len(self.refs), k + 2)
+            self.refs = self.scenario.reference.sample(np.arange(n))
+        return self.refs[k]
 
     def _slice(self, k: int) -> int:
         T = self.data.grid.period
@@ -68,7 +93,7 @@ class GPIController(Controller):
         return d.terminal_value, float(d.far_value[t + 1])
 
     def error(self, k: int, state: np.ndarray) -> np.ndarray:
-        ref = self.refs[k]
+        ref = self._ref(k)
         return np.array([state[0] - ref[0], state[1] - ref[1], wrap_angle(state[2] - ref[2])])
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -83,7 +108,8 @@ class GPIController(Controller):
         bx, by, bth = self.bands
         nb = self.effective.noise_band
         Vn, vfar = self._next(t)
-        ref, ref_next = self.refs[k], self.refs[k + 1].copy()
+        ref_next = self._ref(k + 1).copy()
+        ref = self.refs[k]
         ref_next[2] = ref[2] + wrap_angle(ref_next[2] - ref[2])
         d = error_step(e, self.U, ref, ref_next, self.scenario.dt)  # (nv, nw, 3)
         sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
@@ -113,7 +139,7 @@ class GPIController(Controller):
     def _fallback(self, k: int, state: np.ndarray) -> np.ndarray:
         """Off the grid: steer at the reference point (and count it)."""
         self.solver_failures += 1
-        ref = self.refs[k]
+        ref = self._ref(k)
         dx, dy = ref[0] - state[0], ref[1] - state[1]
         w = wrap_angle(np.arctan2(dy, dx) - state[2])
         v = np.hypot(dx, dy) * max(np.cos(w), 0.0)

@@ -9,6 +9,7 @@ another scenario or another grid is refused, a corrupt or truncated one is a cle
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -61,6 +62,10 @@ def save_policy(path: str | Path, data: PolicyData) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez_compressed(fh, **arrays)
+        # mkstemp makes 0600; a policy is an ordinary file (as tracking.cli.write_json_atomic)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -82,8 +87,80 @@ def _read(path: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
+class _Defect(Exception):
+    """What is wrong with a policy file (turned into a :class:`UserError` by the loader)."""
+
+
+def _scalar(a: dict[str, np.ndarray], key: str, kinds: str, what: str) -> Any:
+    arr = a[key]
+    if arr.shape != () or arr.dtype.kind not in kinds:
+        raise _Defect(f"{key} is not {what} (dtype {arr.dtype}, shape {arr.shape})")
+    return arr.item()
+
+
+def _array(a: dict[str, np.ndarray], key: str, shape: tuple[int, ...],
+           kinds: str = "iuf") -> np.ndarray:
+    """``a[key]`` checked for a numeric dtype of ``kinds`` and exactly ``shape``."""
+    arr = a[key]
+    if arr.dtype.kind not in kinds:
+        raise _Defect(f"{key} has dtype {arr.dtype}, not a number")
+    if arr.shape != shape:
+        raise _Defect(f"{key} shape {arr.shape} != expected {shape}")
+    return arr
+
+
+def _axis(a: dict[str, np.ndarray], key: str) -> np.ndarray:
+    """A 1-D, finite, strictly increasing axis of at least two nodes."""
+    arr = a[key]
+    if arr.dtype.kind not in "iuf" or arr.ndim != 1 or arr.size < 2:
+        raise _Defect(f"{key} is not a 1-D numeric axis of >= 2 nodes "
+                      f"(dtype {arr.dtype}, shape {arr.shape})")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise _Defect(f"{key} is not finite")
+    if not np.all(np.diff(arr) > 0.0):
+        raise _Defect(f"{key} nodes are not strictly increasing")
+    return arr
+
+
+def _finite(arr: np.ndarray, key: str) -> np.ndarray:
+    out = arr.astype(float)
+    if not np.all(np.isfinite(out)):
+        raise _Defect(f"{key} not finite")
+    return out
+
+
+def _check(a: dict[str, np.ndarray]) -> PolicyData:
+    """Every array of a policy file checked for dtype, shape and range."""
+    fingerprint = _scalar(a, "fingerprint", "U", "a string")
+    opts = json.loads(_scalar(a, "solver_options", "U", "a string"))
+    info = json.loads(_scalar(a, "info", "U", "a string"))
+    if not isinstance(opts, dict) or not isinstance(info, dict):
+        raise _Defect("solver_options and info must be JSON objects")
+    x, y, theta, v, w = (_axis(a, k) for k in ("x", "y", "theta", "v", "w"))
+    if theta[0] < -math.pi or theta[-1] >= math.pi:
+        raise _Defect(f"theta nodes [{theta[0]:.4g}, {theta[-1]:.4g}] not within [-π, π)")
+    period = _scalar(a, "period", "iu", "an integer")
+    if period < 1:
+        raise _Defect(f"period {period} < 1")
+    periodic = _scalar(a, "periodic", "b", "a boolean")
+    grid = Grid(x=x, y=y, theta=theta, v=v, w=w, period=int(period), periodic=bool(periodic))
+    shape = grid.shape
+    values = _finite(_array(a, "values", shape), "values")
+    far_value = _finite(_array(a, "far_value", (grid.period + 1,)), "far_value")
+    terminal_value = _finite(_array(a, "terminal_value", shape[1:]), "terminal_value")
+    pol = _array(a, "policy", shape, kinds="iu")
+    if pol.size and (pol.min() < 0 or pol.max() >= grid.n_controls):
+        raise _Defect(f"policy indices outside the {grid.n_controls} controls")
+    return PolicyData(grid=grid, values=values, policy=pol.astype(np.int16), far_value=far_value,
+                      terminal_value=terminal_value, fingerprint=str(fingerprint),
+                      solver_options=opts, info=info)
+
+
 def load_policy(path: str | Path) -> PolicyData:
-    """Read and check a policy file; any defect is a one-line :class:`UserError`."""
+    """Read and check a policy file: numeric dtypes and the grid's shapes for every array,
+    ``period >= 1``, strictly increasing axes (θ within [-π, π)), finite values and
+    policy indices within the control set. Any defect is a one-line :class:`UserError`."""
     path = Path(path)
     a = _read(path)
     what = f"{path}: damaged GPI policy file"
@@ -92,37 +169,16 @@ def load_policy(path: str | Path) -> PolicyData:
     missing = [k for k in need if k not in a]
     if missing:
         raise UserError(f"{what} (missing {', '.join(missing)})")
-    if int(a["version"]) != VERSION:
-        raise UserError(f"{path}: policy file version {int(a['version'])}, this tracking "
-                        f"reads version {VERSION}; re-solve it with `tracking gpi solve`")
     try:
-        opts = json.loads(str(a["solver_options"]))
-        info = json.loads(str(a["info"]))
-        grid = Grid(x=a["x"].astype(float), y=a["y"].astype(float),
-                    theta=a["theta"].astype(float), v=a["v"].astype(float),
-                    w=a["w"].astype(float), period=int(a["period"]),
-                    periodic=bool(a["periodic"]))
-    except (ValueError, TypeError) as exc:
+        version = _scalar(a, "version", "iu", "an integer")
+        if version != VERSION:
+            raise UserError(f"{path}: policy file version {version}, this tracking reads "
+                            f"version {VERSION}; re-solve it with `tracking gpi solve`")
+        return _check(a)
+    except _Defect as exc:
         raise UserError(f"{what} ({exc})") from None
-    shape = grid.shape
-    checks = [
-        (a["values"].shape == shape, f"values shape {a['values'].shape} != grid {shape}"),
-        (a["policy"].shape == shape, f"policy shape {a['policy'].shape} != grid {shape}"),
-        (a["far_value"].shape == (grid.period + 1,), "far_value shape"),
-        (a["terminal_value"].shape == shape[1:], "terminal_value shape"),
-        (np.issubdtype(a["policy"].dtype, np.integer), "policy is not integer"),
-        (bool(np.all(np.isfinite(a["values"]))), "values not finite"),
-    ]
-    for ok, reason in checks:
-        if not ok:
-            raise UserError(f"{what} ({reason})")
-    pol = a["policy"]
-    if pol.size and (pol.min() < 0 or pol.max() >= grid.n_controls):
-        raise UserError(f"{what} (policy indices outside the {grid.n_controls} controls)")
-    return PolicyData(grid=grid, values=a["values"].astype(float), policy=pol.astype(np.int16),
-                      far_value=a["far_value"].astype(float),
-                      terminal_value=a["terminal_value"].astype(float),
-                      fingerprint=str(a["fingerprint"]), solver_options=opts, info=info)
+    except (ValueError, TypeError, OverflowError) as exc:  # JSON, casts
+        raise UserError(f"{what} ({type(exc).__name__}: {exc})") from None
 
 
 def check_compatible(data: PolicyData, path: str | Path, scenario: Scenario,
