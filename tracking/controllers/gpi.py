@@ -34,7 +34,7 @@ from tracking.gpi.grid import (
     hat_gauss_periodic,
 )
 from tracking.gpi.options import GPIOptions
-from tracking.model import control_cost, error_step, wrap_angle
+from tracking.model import control_cost, error_state, error_step, wrap_angle
 from tracking.scenario import Scenario
 
 
@@ -94,7 +94,7 @@ class GPIController(Controller):
 
     def error(self, k: int, state: np.ndarray) -> np.ndarray:
         ref = self._ref(k)
-        return np.array([state[0] - ref[0], state[1] - ref[1], wrap_angle(state[2] - ref[2])])
+        return error_state(state, ref)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         e = self.error(k, state)
