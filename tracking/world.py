@@ -18,7 +18,17 @@ import numpy as np
 from tracking._mujoco import mujoco
 from tracking.scenario import Scenario
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+def _models_dir() -> Path:
+    """``models/`` of the source tree, or ``tracking/models`` of an installed wheel."""
+    here = Path(__file__).resolve().parent
+    for d in (here.parent / "models", here / "models"):
+        if (d / "scene.xml").is_file():
+            return d
+    raise FileNotFoundError(f"the MJCF models (scene.xml) are missing next to {here}")
+
+
+MODELS_DIR = _models_dir()
 SCENE_XML = MODELS_DIR / "scene.xml"
 
 # Names in models/diffdrive.xml the code relies on.
