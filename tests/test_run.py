@@ -79,3 +79,9 @@ def test_summary_reads_like_the_report():
     for words in ("Total time", "Average iteration time", "tracking_error", "seed_error",
                   "collisions"):
         assert words in text
+
+
+def test_a_simulator_built_for_another_scenario_is_refused():
+    a, b = load_scenario("lissajous"), load_scenario("circle")
+    with pytest.raises(ValueError, match="built for scenario 'circle'"):
+        run(a, make_simulator("kinematic", b), make_controller("baseline"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -101,7 +102,11 @@ def run(
     The plant's view of the problem is used throughout: ``simulator.scenario``, which is
     ``scenario`` itself except where the plant has a body larger than ``robot.radius``
     (MuJoCo), so the controller avoids, and the metrics measure, the real footprint."""
-    scenario = simulator.scenario
+    plant = simulator.scenario
+    if plant is not scenario and dataclasses.replace(scenario, robot=plant.robot) != plant:
+        raise ValueError(f"the {simulator.name} simulator was built for scenario "
+                         f"{plant.name!r}, not for {scenario.name!r}")
+    scenario = plant
     K = scenario.steps
     refs = scenario.reference.sample(np.arange(K + 1))
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
