@@ -218,6 +218,24 @@ def test_lookahead_controls_stay_within_limits(small_policy):
     assert ctrl.info()["gpi"]["policy_source"] == str(path)
 
 
+def test_plan_rolls_the_policy_forward_without_noise_and_counts_nothing(small_policy):
+    from tracking.controllers.gpi import PLAN_STEPS
+    from tracking.model import unicycle_step
+
+    scenario, _, _, path = small_policy
+    ctrl = make_controller("gpi", {"policy": str(path)})
+    ctrl.reset(scenario)
+    assert ctrl.plan() is None
+    state = np.array(scenario.robot.start)
+    u = ctrl.act(0, state)
+    plan = ctrl.plan()
+    assert plan.shape == (PLAN_STEPS + 1, 2)
+    np.testing.assert_array_equal(plan[0], state[:2])
+    np.testing.assert_allclose(plan[1], unicycle_step(state, u, scenario.dt)[:2])
+    assert ctrl.solver_failures == 0
+    np.testing.assert_array_equal(ctrl.act(0, state), u)  # planning changed no state
+
+
 def test_episode_past_scenario_steps_keeps_tracking_the_periodic_reference():
     from tracking import suite
 

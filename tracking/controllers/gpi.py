@@ -34,8 +34,10 @@ from tracking.gpi.grid import (
     hat_gauss_periodic,
 )
 from tracking.gpi.options import GPIOptions
-from tracking.model import control_cost, error_state, error_step, wrap_angle
+from tracking.model import control_cost, error_state, error_step, unicycle_step, wrap_angle
 from tracking.scenario import Scenario
+
+PLAN_STEPS = 10  # steps of the predicted path plan() draws
 
 
 class GPIController(Controller):
@@ -71,6 +73,7 @@ class GPIController(Controller):
         self.U = np.stack(np.meshgrid(vf, wf, indexing="ij"), axis=-1)
         self.u_cost = control_cost(self.U, scenario.cost.R_matrix)
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
+        self._last: tuple[int, np.ndarray] | None = None
 
     def _ref(self, k: int) -> np.ndarray:
         """The reference pose at step ``k``; the table grows (doubling) when an episode
@@ -97,11 +100,31 @@ class GPIController(Controller):
         return error_state(state, ref)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        self._last = (k, np.array(state, dtype=float))
+        return self._decide(k, state)
+
+    def _decide(self, k: int, state: np.ndarray) -> np.ndarray:
         e = self.error(k, state)
         t = self._slice(k)
         if self.options.online == "policy":
             return self._stored(t, e, k, state)
         return self._lookahead(t, e, k, state)
+
+    def plan(self) -> np.ndarray | None:
+        """What the policy expects if no noise came: positions (PLAN_STEPS + 1, 2) of the
+        policy rolled forward on the noise-free model from the last measured state, for
+        videos and plots. Computed on demand (about PLAN_STEPS look-ups); counts nothing."""
+        if self._last is None:
+            return None
+        k, x = self._last
+        failures = self.solver_failures
+        points = [x[:2].copy()]
+        for j in range(PLAN_STEPS):
+            x = unicycle_step(x, self._decide(k + j, x), self.scenario.dt)
+            x[2] = wrap_angle(x[2])
+            points.append(x[:2].copy())
+        self.solver_failures = failures
+        return np.array(points)
 
     def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
         g = self.data.grid
