@@ -55,6 +55,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from tracking.cli import parse_sets
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
+    from tracking.scenario import parse_value
     from tracking.sim import SIMULATORS
     from tracking.sweep import SweepSpec, parse_grid, parse_names, parse_seeds, run_sweep
 
@@ -62,13 +63,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if args.retry_failed and not args.resume:
         raise UserError("--retry-failed: goes with --resume")
-    parse_sets(args.set)  # checks the fixed items' keys
-    fixed = []
-    for item in args.set:
-        from tracking.scenario import parse_value
-
-        key, _, text = item.partition("=")
-        fixed.append((key.strip(), parse_value(text.strip())))
+    parse_sets(args.set)  # checks the fixed items' keys and syntax
+    fixed = [(key.strip(), parse_value(text.strip()))
+             for key, _, text in (item.partition("=") for item in args.set)]
     grid = parse_grid(args.grid)
     parse_sets([f"{k}=1" for k, _ in grid])  # the swept keys' names
     spec = SweepSpec(

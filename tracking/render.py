@@ -17,8 +17,6 @@ simulated time, so a video lasts ``duration / speed`` seconds.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -27,6 +25,7 @@ import numpy as np
 
 from tracking._mujoco import GLError, gl_help, mujoco
 from tracking.errors import OptionError
+from tracking.files import publish, temp_beside
 from tracking.model import wrap_angle
 from tracking.scenario import Scenario
 from tracking.world import BASE_JOINT, build_model, yaw_quat
@@ -133,13 +132,9 @@ class VideoRecorder:
         """Start the encoder (called by the first frame)."""
         import imageio.v2 as imageio
 
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.",
-                                   suffix=".mp4")
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._tmp = temp_beside(self.path, ".mp4")
         self._writer = imageio.get_writer(
-            tmp, format="FFMPEG", mode="I", fps=self.options.fps, codec="libx264",
+            str(self._tmp), format="FFMPEG", mode="I", fps=self.options.fps, codec="libx264",
             quality=self.options.quality, pixelformat="yuv420p", macro_block_size=2,
             ffmpeg_log_level="error",
         )
@@ -237,10 +232,7 @@ class VideoRecorder:
             raise RuntimeError("no frame was rendered")
         self._writer.close()
         self._writer = None
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self._tmp, 0o666 & ~umask)  # mkstemp made it private
-        os.replace(self._tmp, self.path)
+        publish(self._tmp, self.path)
         self._tmp = None
         return self.path
 

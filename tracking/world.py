@@ -9,6 +9,7 @@ The simulator, the renderer and the dm_control suite all build their world here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from tracking._mujoco import mujoco
-from tracking.scenario import Scenario
+from tracking.errors import ScenarioError
+from tracking.scenario import Scenario, start_problem
 
 
 def _models_dir() -> Path:
@@ -206,11 +208,6 @@ def with_footprint(scenario: Scenario, model: mujoco.MjModel) -> Scenario:
     footprint radius when the scenario's is smaller (the report's point robot, radius 0, is
     a 0.098 m chassis here), so controllers keep the body clear and clearance metrics are
     the body's. A larger scenario radius is kept."""
-    import dataclasses
-
-    from tracking.errors import ScenarioError
-    from tracking.scenario import start_problem
-
     fp = footprint_radius(model)
     if scenario.robot.radius >= fp:
         return scenario

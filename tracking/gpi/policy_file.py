@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass, fields
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from tracking.errors import UserError
+from tracking.files import atomic_output
 from tracking.gpi.grid import Grid
 from tracking.gpi.options import GPIOptions
 from tracking.scenario import Scenario
@@ -58,18 +58,8 @@ def save_policy(path: str | Path, data: PolicyData) -> None:
         values=data.values, policy=data.policy.astype(np.int16),
         far_value=data.far_value, terminal_value=data.terminal_value,
     )
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        # mkstemp makes 0600; a policy is an ordinary file (as tracking.cli.write_json_atomic)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_output(path, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:

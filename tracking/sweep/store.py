@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from tracking.errors import UserError
+from tracking.files import atomic_output
 from tracking.sweep.execute import METRIC_COLUMNS
 from tracking.sweep.spec import SweepSpec, Task
 
@@ -115,13 +116,11 @@ class SweepStore:
         """Write both files afresh from the kept rows (compacts torn lines and retries)."""
         ordered = self.ordered_rows()
         _write_atomic(self.jsonl, "".join(json.dumps(r) + "\n" for r in ordered))
-        tmp = self.csv.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        with atomic_output(self.csv, newline="", encoding="utf-8") as fh:
             w = csv.DictWriter(fh, self.cols, extrasaction="ignore")
             w.writeheader()
             for r in ordered:
                 w.writerow(_csv_row(r))
-        os.replace(tmp, self.csv)
 
     def ordered_rows(self) -> list[dict[str, Any]]:
         """Rows in the sweep's task order (the files hold them in finishing order)."""
@@ -135,8 +134,7 @@ class SweepStore:
         cols = [*group_cols, "n", "failed"]
         for m in METRIC_COLUMNS:
             cols += [f"{m}.mean", f"{m}.std", f"{m}.ci95"]
-        tmp = self.dir / "aggregate.csv.tmp"
-        with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        with atomic_output(self.dir / "aggregate.csv", newline="", encoding="utf-8") as fh:
             w = csv.DictWriter(fh, cols, extrasaction="ignore")
             w.writeheader()
             for rec in agg:
@@ -145,7 +143,6 @@ class SweepStore:
                     for stat in ("mean", "std", "ci95"):
                         flat[f"{m}.{stat}"] = rec["metrics"][m][stat]
                 w.writerow(flat)
-        os.replace(tmp, self.dir / "aggregate.csv")
         return agg
 
 
@@ -192,6 +189,5 @@ def _csv_row(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    with atomic_output(path, encoding="utf-8") as fh:
+        fh.write(text)
