@@ -117,7 +117,7 @@ def run(
     plans: list[np.ndarray | None] = []
 
     start = time.perf_counter()
-    controller.reset(scenario)
+    controller.reset(scenario, simulator.prediction_model())
     state = simulator.reset(seed)
     states[0] = state
     steps: Any = range(K)

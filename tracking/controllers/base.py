@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tracking.plant_model import EulerModel, PlantModel
 from tracking.scenario import Scenario
 
 
@@ -21,6 +22,9 @@ class Controller(ABC):
     tables); ``act(k, state)`` returns ``(v, ω)`` inside the scenario's control ranges for
     step ``k`` and the measured state ``(px, py, θ)``.
 
+    ``model`` is the prediction model of the plant the controller was reset for; a
+    controller that predicts uses it, never a model of its own.
+
     ``solver_failures`` counts calls that fell back to a safe control. ``plan()`` gives the
     predicted positions over the horizon (N, 2) for plots and videos, or None.
     """
@@ -33,8 +37,12 @@ class Controller(ABC):
         self.solver_failures = 0
         self.scenario: Scenario | None = None
 
-    def reset(self, scenario: Scenario) -> None:
+    def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
+        """Prepare a run of ``scenario`` on a plant whose prediction model is ``model``
+        (:meth:`tracking.sim.base.Simulator.prediction_model`; None: the kinematic plant's,
+        the report's Euler step)."""
         self.scenario = scenario
+        self.model = model if model is not None else EulerModel()
         self.solver_failures = 0
 
     @abstractmethod

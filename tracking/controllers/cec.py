@@ -47,6 +47,7 @@ from tracking.model import (
     unicycle_step,
     wrap_angle,
 )
+from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 
 SOLVERS = ("sqp", "ipopt")
@@ -229,8 +230,8 @@ class CecController(Controller):
     name = "cec"
     Options = CecOptions
 
-    def reset(self, scenario: Scenario) -> None:
-        super().reset(scenario)
+    def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
+        super().reset(scenario, model)
         self.problem = build_problem(scenario, self.options)
         T = self.options.horizon
         # The reference over the whole run and a horizon beyond, headings unwrapped once;

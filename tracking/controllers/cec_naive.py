@@ -34,7 +34,8 @@ class NaiveCecController(Controller):
     name = "cec-report"
     Options = NaiveCecOptions
 
-    def reset(self, scenario) -> None:
+    def reset(self, scenario, model=None) -> None:
+        # The report's method plans with the report's Euler step on any plant.
         super().reset(scenario)
         self._plan: np.ndarray | None = None
 

@@ -35,6 +35,7 @@ from tracking.gpi.grid import (
 )
 from tracking.gpi.options import GPIOptions
 from tracking.model import control_cost, error_state, error_step, unicycle_step, wrap_angle
+from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 
 PLAN_STEPS = 10  # steps of the predicted path plan() draws
@@ -53,8 +54,8 @@ class GPIController(Controller):
         self._loaded: tuple[tuple[str, GPIOptions], tuple[PolicyData, GPIOptions, str]] | None
         self._loaded = None
 
-    def reset(self, scenario: Scenario) -> None:
-        super().reset(scenario)
+    def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
+        super().reset(scenario, model)
         key = (scenario.fingerprint(), self.options)
         if self._loaded is None or self._loaded[0] != key:
             self._loaded = None  # a failed load below must not leave the old policy

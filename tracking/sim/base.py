@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from tracking.plant_model import EulerModel, PlantModel
 from tracking.scenario import Scenario
 
 
@@ -51,6 +52,11 @@ class Simulator(ABC):
     @abstractmethod
     def step(self, u: np.ndarray) -> np.ndarray:
         """Apply ``u = (v, ω)`` for one control period; return the new state."""
+
+    def prediction_model(self) -> PlantModel:
+        """The discrete model that predicts this plant (:mod:`tracking.plant_model`), which
+        controllers plan with. The default is the report's Euler step."""
+        return EulerModel()
 
     def sample_noise(self) -> np.ndarray:
         """One draw of w ~ N(0, diag(σ)²), or zeros with noise off."""
