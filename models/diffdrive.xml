@@ -48,7 +48,7 @@
         <!-- Servo gain kv [N·m·s/rad]: wheel-speed time constant ~60 ms, so a command is
              reached within a few % by the end of a 0.5 s control step. ctrlrange [rad/s]
              covers v = 1 m/s with ω = 1 rad/s; torque limited to 1 N·m a wheel. -->
-        <velocity kv="0.1" ctrlrange="-35 35" forcerange="-1 1"/>
+        <velocity kv="0.1" ctrlrange="-35 35" forcerange="-0.7 0.7"/>
       </default>
     </default>
   </default>

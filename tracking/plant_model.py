@@ -38,6 +38,10 @@ class PlantModel(ABC):
     name: ClassVar[str]
     #: True when ``step`` depends on ``u_prev`` (the actuators have a response time).
     uses_previous_command: ClassVar[bool] = False
+    #: True for a plant whose body moves continuously and touches obstacles along the way
+    #: (MuJoCo), so collision checks need the swept path; False for the report's plant,
+    #: which jumps from sample to sample and is judged at the samples.
+    swept: ClassVar[bool] = False
 
     @abstractmethod
     def step(self, x: Any, u: Any, u_prev: Any, dt: float) -> Any:

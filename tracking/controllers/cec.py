@@ -17,7 +17,9 @@ the exact (L1) penalty ρ leave the solution unchanged whenever the hard problem
 feasible (any ρ above the constraints' multipliers does), and keep it feasible when noise
 pushes the robot inside the margin.
 
-Solvers (``solver``): ``sqp`` (default) — CasADi ``sqpmethod`` with the ``qrqp``
+Solvers (``solver``): ``auto`` (default) is ``sqp`` for a memoryless plant model (the
+kinematic plant's Euler step) and ``ipopt`` for a model with an actuator response (MuJoCo's
+identified model), on whose QPs qrqp stalls. ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
 active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``ipopt`` — the
 report's solver on the same NLP. Both start from the previous primal-dual solution
 shifted by one step. Every call checks the solver's status. An iterate that stopped
@@ -39,18 +41,11 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.errors import OptionError
-from tracking.model import (
-    error_state,
-    error_step,
-    stage_cost,
-    terminal_cost,
-    unicycle_step,
-    wrap_angle,
-)
-from tracking.plant_model import PlantModel
+from tracking.model import error_state, stage_cost, terminal_cost, wrap_angle
+from tracking.plant_model import EulerModel, PlantModel
 from tracking.scenario import Scenario
 
-SOLVERS = ("sqp", "ipopt")
+SOLVERS = ("auto", "sqp", "ipopt")
 RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_iter)
 # Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
 # not a 0.5 s stall (seen at 1000, the qrqp default).
@@ -68,13 +63,16 @@ class CecOptions:
     horizon: int = 10  # T, control steps predicted
     margin: float = 0.15  # [m] added to every obstacle radius plus footprint, and to walls
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["sqp", "ipopt"] = "sqp"
+    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # auto: sqp, or ipopt for an actuated model
     max_iter: int = 30  # solver iterations per step
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
     warm_start: bool = True  # start from the previous solution shifted by one step
     rescue: bool = True  # IPOPT from a cold start: first step and last retry of a failed one
+    # Points inside each step's swept path kept clear of obstacles; -1: 1 on a plant that
+    # moves continuously (MuJoCo), 0 on the report's plant, judged at the samples.
+    path_points: int = -1
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -88,6 +86,9 @@ class CecOptions:
                               f"got {self.solver!r}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
+        if not -1 <= self.path_points <= 8:
+            raise OptionError("path_points", f"must be in -1..8 (-1: by plant), "
+                              f"got {self.path_points}")
         for key in ("tol", "feasibility_tol"):
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
@@ -98,10 +99,16 @@ class CecProblem:
     """The parametric NLP of one (scenario, options) pair and its solver, built once.
 
     Decision vector ``w = [u_0..u_{T-1}, e_1..e_T, s]`` (controls, predicted errors, one
-    slack per constrained stage); parameter ``p = [e_0, r_0..r_T]`` (the measured error
-    and the reference window, one pose per row)."""
+    slack per constrained stage); parameter ``p = [e_0, r_0..r_T, u_{-1}]`` (the measured
+    error, the reference window, one pose per row, and the command applied over the last
+    period, which a plant with an actuator response remembers).
 
-    def __init__(self, scenario: Scenario, options: CecOptions):
+    The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plant_model`):
+    e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Obstacle constraints hold at the
+    stages and at ``path_points`` points inside each step's swept path up to the last
+    constrained stage (walls are convex, so the stages keep the path inside them)."""
+
+    def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel):
         self.T = T = options.horizon
         self.options = options
         sc, c = scenario, scenario.cost
@@ -116,8 +123,10 @@ class CecProblem:
         s = ca.SX.sym("s", S)
         e0 = ca.SX.sym("e0", 3)
         ref = ca.SX.sym("ref", 3, T + 1)
+        u_prev = ca.SX.sym("u_prev", 2)
         w = ca.vertcat(ca.vec(U), ca.vec(E), s)
-        p = ca.vertcat(e0, ca.vec(ref))
+        p = ca.vertcat(e0, ca.vec(ref), u_prev)
+        self.model = model
         errs = [e0] + [E[:, t] for t in range(T)]
 
         Q, R = c.Q_matrix, c.R_matrix
@@ -127,8 +136,15 @@ class CecProblem:
         if S:
             f += options.slack_penalty * ca.sum1(s)
 
-        dyn = [E[:, t] - error_step(errs[t], U[:, t], ref[:, t], ref[:, t + 1], sc.dt)
-               for t in range(T)]
+        prev = [u_prev] + [U[:, t] for t in range(T - 1)]
+        n_path = options.path_points if options.path_points >= 0 else int(model.swept)
+        self.path_points = n_path
+        dyn, inside = [], []
+        for t in range(T):
+            pose = errs[t] + ref[:, t]
+            path = model.path(pose, U[:, t], prev[t], sc.dt, n_path + 1)
+            dyn.append(E[:, t] - (path[-1] - ref[:, t + 1]))
+            inside.append(path[:-1])
         pad = sc.robot.radius + options.margin
         xmin, xmax, ymin, ymax = sc.arena.bounds
         cons = []
@@ -138,8 +154,11 @@ class CecProblem:
                      y - (ymin + pad) + s[i], (ymax - pad) - y + s[i]]
             cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + pad) + s[i]
                      for cx, cy, r in sc.arena.obstacles]
+            for q in inside[t - 1]:  # the swept path of the step that ends at stage t
+                cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2) - (r + pad) + s[i]
+                         for cx, cy, r in sc.arena.obstacles]
         self.n_dyn = 3 * T
-        self.n_per_stage = 4 + len(sc.arena.obstacles)
+        self.n_per_stage = 4 + (1 + n_path) * len(sc.arena.obstacles)
         g = ca.vertcat(*dyn, *cons)
         self.ng = g.shape[0]
         n_ineq = self.ng - self.n_dyn
@@ -154,7 +173,12 @@ class CecProblem:
 
         self._nlp = nlp = {"x": w, "p": p, "f": f, "g": g}
         self._rescue: ca.Function | None = None
-        if options.solver == "ipopt":
+        self.solver_name = options.solver
+        if options.solver == "auto":
+            # CasADi's qrqp stalls on the QPs of the identified model (zero steps on
+            # singular KKT systems, measured); IPOPT solves them every time.
+            self.solver_name = "ipopt" if model.uses_previous_command else "sqp"
+        if self.solver_name == "ipopt":
             self.solver = self._ipopt(options.warm_start, options.max_iter)
         else:
             self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {
@@ -210,17 +234,20 @@ class CecProblem:
 
 # Built problems by (scenario fingerprint, options): a controller reset on the same
 # problem, or a second controller with the same options, reuses the solver.
-_CACHE: dict[tuple[str, CecOptions], CecProblem] = {}
+_CACHE: dict[tuple[str, CecOptions, PlantModel], CecProblem] = {}
 _CACHE_SIZE = 8
 
 
-def build_problem(scenario: Scenario, options: CecOptions) -> CecProblem:
-    """The NLP and solver for ``scenario`` and ``options``, built on first use only."""
-    key = (scenario.fingerprint(), options)
+def build_problem(scenario: Scenario, options: CecOptions,
+                  model: PlantModel | None = None) -> CecProblem:
+    """The NLP and solver for ``scenario``, ``options`` and the plant's ``model`` (the
+    Euler step when None), built on first use only."""
+    model = model if model is not None else EulerModel()
+    key = (scenario.fingerprint(), options, model)
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = CecProblem(scenario, options)
+        _CACHE[key] = CecProblem(scenario, options, model)
     return _CACHE[key]
 
 
@@ -232,7 +259,11 @@ class CecController(Controller):
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
-        self.problem = build_problem(scenario, self.options)
+        self.problem = build_problem(scenario, self.options, self.model)
+        if self.options.rescue:  # built here, not inside the first step that needs it
+            _ = self.problem.rescue_solver
+        # The command applied over the last period: the robot starts at rest.
+        self._u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
         T = self.options.horizon
         # The reference over the whole run and a horizon beyond, headings unwrapped once;
         # a window is a slice of it moved to the branch of its first (wrapped) heading.
@@ -268,7 +299,9 @@ class CecController(Controller):
         U, E, s = pb.split(self._w)
         # Absolute predicted poses at old stages 1..T = new stages 0..T-1, plus one more.
         poses = E + self._ref[1:]
-        poses = np.vstack([poses, unicycle_step(poses[-1], U[-1], self.scenario.dt)])
+        last_prev = U[-2] if len(U) > 1 else self._u_prev
+        poses = np.vstack([poses, self.model.step(poses[-1], U[-1], last_prev,
+                                                  self.scenario.dt)])
         E_new = poses[1:] - ref[1:]
         if e0_heading is not None:  # stay on the 2π branch of the measured heading error
             E_new[:, 2] += 2 * np.pi * np.round((e0_heading - (poses[0, 2] - ref[0, 2]))
@@ -289,8 +322,10 @@ class CecController(Controller):
         pb, sc = self.problem, self.scenario
         U = np.tile(np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max), (pb.T, 1))
         poses = [e0 + ref[0]]
+        prev = self._u_prev
         for t in range(pb.T):
-            poses.append(unicycle_step(poses[-1], U[t], sc.dt))
+            poses.append(self.model.step(poses[-1], U[t], prev, sc.dt))
+            prev = U[t]
         poses = np.array(poses)
         slack = np.zeros(0)
         if pb.stages:
@@ -300,13 +335,13 @@ class CecController(Controller):
 
     # ------------------------------------------------------------------ control
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        pb, sc = self.problem, self.scenario
+        pb = self.problem
         ref = self.window(k)
         e0 = error_state(state, ref[0])
         if not np.all(np.isfinite(e0)):
             return self._fallback(ref, None)
         warm = self._w is not None and self.options.warm_start
-        p = np.concatenate([e0, ref.ravel()])
+        p = np.concatenate([e0, ref.ravel(), self._u_prev])
         if warm:
             result = self._solve(*self._shifted(ref, e0[2]), p=p)
             if result is None:
@@ -327,7 +362,13 @@ class CecController(Controller):
         w, lam_x, lam_g = result
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
-        return np.clip(w[:2], sc.robot.u_min, sc.robot.u_max)
+        return self._applied(w[:2])
+
+    def _applied(self, u: np.ndarray) -> np.ndarray:
+        """The command returned, clipped to the box and remembered as the previous one."""
+        sc = self.scenario
+        self._u_prev = np.clip(u, sc.robot.u_min, sc.robot.u_max)
+        return self._u_prev.copy()
 
     def _solve(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False) -> tuple | None:
         """One solver call with its status checked: (w, lam_x, lam_g), or None when it
@@ -337,7 +378,10 @@ class CecController(Controller):
             w, g, lam_x, lam_g = pb.solve(w0, p, lam_x0, lam_g0, rescue)
         except RuntimeError:  # an evaluation error inside the solver
             return None
-        stats = pb.last_solver.stats()
+        try:
+            stats = pb.last_solver.stats()
+        except RuntimeError:  # CasADi could not name the status (seen with qrqp): a failure
+            stats = {"return_status": "unnamed", "success": False}
         self.iterations.append(int(stats.get("iter_count", 0)))
         status = str(stats.get("return_status", "unknown"))
         self.statuses[status] = self.statuses.get(status, 0) + 1
@@ -353,11 +397,10 @@ class CecController(Controller):
     def _fallback(self, ref: np.ndarray, e0_heading: float | None) -> np.ndarray:
         """A failed call: the previous plan shifted by one step, or a stop without one."""
         self.solver_failures += 1
-        sc = self.scenario
         if self._w is None:
             self.fallback_stops += 1
             self._plan = None
-            return np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max)
+            return self._applied(np.zeros(2))
         E_old = self.problem.split(self._w)[1]
         start = E_old[0, :2] + self._ref[1, :2]  # where the old plan put the robot now
         self._w, self._lam_x, self._lam_g = self._shifted(ref, e0_heading)
@@ -365,7 +408,7 @@ class CecController(Controller):
         U, E, _ = self.problem.split(self._w)
         self._plan = np.vstack([start, E[:, :2] + ref[1:, :2]])
         u = U[0] if np.all(np.isfinite(U[0])) else np.zeros(2)
-        return np.clip(u, sc.robot.u_min, sc.robot.u_max)
+        return self._applied(u)
 
     def plan(self) -> np.ndarray | None:
         """Predicted positions p_0..p_T (T+1, 2) of the last solve, or of the previous plan
@@ -374,8 +417,9 @@ class CecController(Controller):
 
     def info(self) -> dict[str, Any]:
         its = np.asarray(self.iterations or [0])
-        return {"solver": self.options.solver, "horizon": self.options.horizon,
-                "margin": self.options.margin,
+        return {"solver": self.problem.solver_name, "horizon": self.options.horizon,
+                "margin": self.options.margin, "model": self.model.describe(),
+                "path_points": self.problem.path_points,
                 "iterations": {"mean": float(its.mean()), "median": float(np.median(its)),
                                "max": int(its.max())},
                 "statuses": dict(self.statuses), "inexact_solves": self.inexact_solves,

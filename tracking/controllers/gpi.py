@@ -3,10 +3,18 @@
 Online (``gpi.online``):
 
 * ``lookahead`` (default): a one-step look-ahead on the solved value function,
-  ``u = argmin_u ℓ(e, u) + γ·E[V_{t+1}(g(t, e, u, w))]`` over a finer control grid
+  ``u = argmin_u ℓ(e, u) + γ·E[V_{t+1}(e'(u) + w)]`` over a finer control grid
   (``lookahead_v`` × ``lookahead_w``) with the exact Gaussian expectation of the
   interpolated value (the same weights as the solver). It uses the measured error itself,
-  not its nearest node, and controls between the solver's ones.
+  not its nearest node, and controls between the solver's ones. The next error e'(u) is the
+  plant's prediction model (``self.model``: the Euler step on the kinematic plant, the
+  identified model with the previous command in MuJoCo).
+
+The value function is solved offline on the report's Euler error dynamics: its exact
+Gaussian transitions rely on the position shift depending on v alone and the heading
+shift on ω alone (:mod:`tracking.gpi.problem`), which the arc and the actuator response
+break, and the previous command is not part of its state. The one-step look-ahead is where
+the plant's model enters.
 * ``policy``: the stored greedy control of the nearest grid node, for comparison.
 
 When the error is off the grid for every control (lost), it falls back to steering at the
@@ -29,12 +37,11 @@ from tracking.controllers.base import Controller
 from tracking.gpi import PolicyData, obtain_policy
 from tracking.gpi.grid import (
     band_width,
-    dense_from_periodic,
     hat_gauss_band,
     hat_gauss_periodic,
 )
 from tracking.gpi.options import GPIOptions
-from tracking.model import control_cost, error_state, error_step, unicycle_step, wrap_angle
+from tracking.model import control_cost, error_state, wrap_angle
 from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 
@@ -74,7 +81,8 @@ class GPIController(Controller):
         self.U = np.stack(np.meshgrid(vf, wf, indexing="ij"), axis=-1)
         self.u_cost = control_cost(self.U, scenario.cost.R_matrix)
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
-        self._last: tuple[int, np.ndarray] | None = None
+        self._last: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
 
     def _ref(self, k: int) -> np.ndarray:
         """The reference pose at step ``k``; the table grows (doubling) when an episode
@@ -101,7 +109,7 @@ class GPIController(Controller):
         return error_state(state, ref)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        self._last = (k, np.array(state, dtype=float))
+        self._last = (k, np.array(state, dtype=float), self._u_prev.copy())
         return self._decide(k, state)
 
     def _decide(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -117,17 +125,22 @@ class GPIController(Controller):
         videos and plots. Computed on demand (about PLAN_STEPS look-ups); counts nothing."""
         if self._last is None:
             return None
-        k, x = self._last
-        failures = self.solver_failures
+        k, x, u_prev = self._last
+        failures, kept = self.solver_failures, self._u_prev
+        self._u_prev = u_prev
         points = [x[:2].copy()]
         for j in range(PLAN_STEPS):
-            x = unicycle_step(x, self._decide(k + j, x), self.scenario.dt)
+            prev = self._u_prev
+            x = self.model.step(x, self._decide(k + j, x), prev, self.scenario.dt)
             x[2] = wrap_angle(x[2])
             points.append(x[:2].copy())
-        self.solver_failures = failures
+        self.solver_failures, self._u_prev = failures, kept
         return np.array(points)
 
     def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
+        """argmin over the look-ahead controls of ℓ(e, u) + γ·E[V_{t+1}(e')], e' the plant
+        model's next error (from the measured pose and the previous command) plus the
+        Gaussian noise: the exact expectation of the interpolated value, per control."""
         g = self.data.grid
         bx, by, bth = self.bands
         nb = self.effective.noise_band
@@ -135,21 +148,26 @@ class GPIController(Controller):
         ref_next = self._ref(k + 1).copy()
         ref = self.refs[k]
         ref_next[2] = ref[2] + wrap_angle(ref_next[2] - ref[2])
-        d = error_step(e, self.U, ref, ref_next, self.scenario.dt)  # (nv, nw, 3)
-        sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
-        sy, wy, oy = hat_gauss_band(g.y, d[:, 0, 1], self.sigma[1], by, nb)
-        ith, wth = hat_gauss_periodic(g.theta, d[0, :, 2], self.sigma[2], bth, nb)
+        U = self.U.reshape(-1, 2)
+        pose = np.asarray(e, float) + ref
+        d = self.model.step(pose, U, self._u_prev, self.scenario.dt) - ref_next  # (P, 3)
+        sx, wx, ox = hat_gauss_band(g.x, d[:, 0], self.sigma[0], bx, nb)
+        sy, wy, oy = hat_gauss_band(g.y, d[:, 1], self.sigma[1], by, nb)
+        ith, wth = hat_gauss_periodic(g.theta, d[:, 2], self.sigma[2], bth, nb)
         stay = (1.0 - ox) * (1.0 - oy)
         if stay.max() < 1e-9:
             return self._fallback(k, state)
-        ia = sx[:, None, None] + np.arange(bx)[None, :, None]
-        ib = sy[:, None, None] + np.arange(by)[None, None, :]
-        G = Vn[ia, ib]  # (nv, bx, by, nθ)
-        H = np.einsum("vabc,va,vb->vc", G, wx, wy)
-        EV = H @ dense_from_periodic(ith, wth, len(g.theta)).T + ((1.0 - stay) * vfar)[:, None]
-        J = self.u_cost + self.scenario.cost.gamma * EV
-        i = int(np.argmin(J))
-        return self.U.reshape(-1, 2)[i].copy()
+        ia = sx[:, None, None, None] + np.arange(bx)[None, :, None, None]
+        ib = sy[:, None, None, None] + np.arange(by)[None, None, :, None]
+        G = Vn[ia, ib, ith[:, None, None, :]]  # (P, bx, by, bθ)
+        EV = np.einsum("pabc,pa,pb,pc->p", G, wx, wy, wth) + (1.0 - stay) * vfar
+        J = self.u_cost.reshape(-1) + self.scenario.cost.gamma * EV
+        return self._applied(U[int(np.argmin(J))])
+
+    def _applied(self, u: np.ndarray) -> np.ndarray:
+        """The control returned, remembered as the previous command of the next step."""
+        self._u_prev = np.array(u, dtype=float)
+        return self._u_prev.copy()
 
     def _stored(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
         g = self.data.grid
@@ -158,7 +176,7 @@ class GPIController(Controller):
         i = int(np.argmin(np.abs(g.x - e[0])))
         j = int(np.argmin(np.abs(g.y - e[1])))
         kk = int(np.argmin(np.abs(wrap_angle(g.theta - e[2]))))
-        return self.grid_controls[int(self.data.policy[t, i, j, kk])].copy()
+        return self._applied(self.grid_controls[int(self.data.policy[t, i, j, kk])])
 
     def _fallback(self, k: int, state: np.ndarray) -> np.ndarray:
         """Off the grid: steer at the reference point (and count it)."""
@@ -168,7 +186,7 @@ class GPIController(Controller):
         w = wrap_angle(np.arctan2(dy, dx) - state[2])
         v = np.hypot(dx, dy) * max(np.cos(w), 0.0)
         sc = self.scenario
-        return np.clip(np.array([v, w]), sc.robot.u_min, sc.robot.u_max)
+        return self._applied(np.clip(np.array([v, w]), sc.robot.u_min, sc.robot.u_max))
 
     def info(self) -> dict:
         g = self.data.grid

@@ -11,8 +11,9 @@ One control step of ``scenario.dt``:
    (x, y, yaw), the body-frame velocity kept;
 4. the pose (x, y, θ) of body ``base`` (mid-axle) is reported, θ wrapped to [-π, π).
 
-The controllers still plan on the kinematic model; the difference (wheel dynamics, contact,
-slip, saturation) is the model mismatch this plant adds.
+Controllers plan with :meth:`MujocoSimulator.prediction_model`, the model identified from
+this MJCF (:mod:`tracking.identify`): the wheels' torque-limited response to a command
+change is in it.
 """
 
 from __future__ import annotations
@@ -20,18 +21,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from tracking._mujoco import mujoco
 from tracking.errors import OptionError
 from tracking.model import wrap_angle
+from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 from tracking.sim.base import Simulator
 from tracking.wheels import WheelGeometry
 from tracking.world import (
     BASE_BODY,
     BASE_JOINT,
+    SCENE_XML,
     WorldGeoms,
     build_model,
     footprint_radius,
@@ -134,9 +138,10 @@ class MujocoSimulator(Simulator):
     Options = MujocoOptions
 
     def __init__(self, scenario: Scenario, noise: bool = True,
-                 options: MujocoOptions | None = None):
+                 options: MujocoOptions | None = None, scene_xml: str | Path = SCENE_XML):
         super().__init__(scenario, noise, options)
-        self.model = build_model(scenario)
+        self.scene_xml = scene_xml
+        self.model = build_model(scenario, scene_xml)
         self.scenario = with_footprint(scenario, self.model)
         if self.options.timestep is not None:
             self.model.opt.timestep = self.options.timestep
@@ -176,6 +181,14 @@ class MujocoSimulator(Simulator):
         if self.noise:
             self.inject_pose_noise(self.sample_noise())
         return self.pose()
+
+    def prediction_model(self) -> PlantModel:
+        """The model identified from this plant's compiled MJCF (:mod:`tracking.identify`):
+        the unicycle with the wheels' torque-limited response, fitted once per model and
+        cached."""
+        from tracking.identify import identified
+
+        return identified(self.scenario, self.options.timestep, self.scene_xml).model
 
     # ------------------------------------------------------------------ the pieces
 
