@@ -446,3 +446,25 @@ def save(ident: Identification, path: str | Path) -> None:
 __all__ = ["ActuatedUnicycle", "Identification", "Transitions", "closed_loop", "error_figures",
            "excitation", "fit", "horizon_errors", "identified", "identify",
            "plant_fingerprint", "record", "residuals"]
+
+
+def model_benchmark(scenario=None, timestep: float | None = None, seed: int = 7,
+                    steps: int = 600, T: int = 10) -> dict[str, dict[str, dict]]:
+    """Prediction errors of the Euler step, the exact arc and the identified model against
+    the MuJoCo plant, on fresh excitation (seed ``seed``, never used by a fit) and on a
+    closed-loop CEC run: ``{data set: {model name: error_figures}}``."""
+    from tracking.plant_model import ArcModel, EulerModel
+
+    ident = identified(scenario, timestep)
+    sim = _plant(identification_scenario(scenario), None, timestep)
+    dt = sim.scenario.dt
+    rng = np.random.default_rng(seed)
+    lo, hi = sim.scenario.robot.u_min, sim.scenario.robot.u_max
+    sets = {
+        "excitation": Transitions.concat([record(sim, excitation(rng, steps // 2, lo, hi), i)
+                                          for i in range(2)]),
+        "closed_loop": closed_loop(sim, "cec", 240, seed, 0, {"margin": 0.2, "horizon": 12}),
+    }
+    models = {"euler": EulerModel(), "arc": ArcModel(), "identified": ident.model}
+    return {name: {m: error_figures(model, data, dt, T) for m, model in models.items()}
+            for name, data in sets.items()}

@@ -8,6 +8,7 @@ import importlib
 BENCHES: list[str] = [
     "tracking.bench.cec",
     "tracking.bench.gpi",
+    "tracking.bench.model",
     "tracking.bench.mujoco",
     "tracking.bench.suite",
     "tracking.bench.sweep",

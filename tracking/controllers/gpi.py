@@ -37,15 +37,17 @@ from tracking.controllers.base import Controller
 from tracking.gpi import PolicyData, obtain_policy
 from tracking.gpi.grid import (
     band_width,
+    dense_from_periodic,
     hat_gauss_band,
     hat_gauss_periodic,
 )
 from tracking.gpi.options import GPIOptions
-from tracking.model import control_cost, error_state, wrap_angle
-from tracking.plant_model import PlantModel
+from tracking.model import control_cost, error_state, error_step, wrap_angle
+from tracking.plant_model import EulerModel, PlantModel
 from tracking.scenario import Scenario
 
 PLAN_STEPS = 10  # steps of the predicted path plan() draws
+REFINE = 24  # controls the look-ahead scores again with a plant model other than Euler
 
 
 class GPIController(Controller):
@@ -138,9 +140,11 @@ class GPIController(Controller):
         return np.array(points)
 
     def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
-        """argmin over the look-ahead controls of ℓ(e, u) + γ·E[V_{t+1}(e')], e' the plant
-        model's next error (from the measured pose and the previous command) plus the
-        Gaussian noise: the exact expectation of the interpolated value, per control."""
+        """argmin over the look-ahead controls of ℓ(e, u) + γ·E[V_{t+1}(e')] with the exact
+        Gaussian expectation of the interpolated value. On the report's Euler step the
+        expectation factors by axis and every control is scored at once; with another plant
+        model the ``REFINE`` best controls by that score are scored again with the plant
+        model's next error (from the measured pose and the previous command)."""
         g = self.data.grid
         bx, by, bth = self.bands
         nb = self.effective.noise_band
@@ -148,7 +152,31 @@ class GPIController(Controller):
         ref_next = self._ref(k + 1).copy()
         ref = self.refs[k]
         ref_next[2] = ref[2] + wrap_angle(ref_next[2] - ref[2])
+        d = error_step(e, self.U, ref, ref_next, self.scenario.dt)  # (nv, nw, 3)
+        sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
+        sy, wy, oy = hat_gauss_band(g.y, d[:, 0, 1], self.sigma[1], by, nb)
+        ith, wth = hat_gauss_periodic(g.theta, d[0, :, 2], self.sigma[2], bth, nb)
+        stay = (1.0 - ox) * (1.0 - oy)
+        euler = isinstance(self.model, EulerModel)
+        if stay.max() < 1e-9 and euler:
+            return self._fallback(k, state)
+        ia = sx[:, None, None] + np.arange(bx)[None, :, None]
+        ib = sy[:, None, None] + np.arange(by)[None, None, :]
+        G = Vn[ia, ib]  # (nv, bx, by, nθ)
+        H = np.einsum("vabc,va,vb->vc", G, wx, wy)
+        EV = H @ dense_from_periodic(ith, wth, len(g.theta)).T + ((1.0 - stay) * vfar)[:, None]
+        J = (self.u_cost + self.scenario.cost.gamma * EV).reshape(-1)
         U = self.U.reshape(-1, 2)
+        if euler:
+            return self._applied(U[int(np.argmin(J))])
+        best = np.argsort(J)[:REFINE]
+        return self._refined(U[best], e, ref, ref_next, Vn, vfar, k, state)
+
+    def _refined(self, U: np.ndarray, e, ref, ref_next, Vn, vfar, k, state) -> np.ndarray:
+        """The best of controls ``U`` (P, 2) with the plant model's next error."""
+        g = self.data.grid
+        bx, by, bth = self.bands
+        nb = self.effective.noise_band
         pose = np.asarray(e, float) + ref
         d = self.model.step(pose, U, self._u_prev, self.scenario.dt) - ref_next  # (P, 3)
         sx, wx, ox = hat_gauss_band(g.x, d[:, 0], self.sigma[0], bx, nb)
@@ -161,7 +189,7 @@ class GPIController(Controller):
         ib = sy[:, None, None, None] + np.arange(by)[None, None, :, None]
         G = Vn[ia, ib, ith[:, None, None, :]]  # (P, bx, by, bθ)
         EV = np.einsum("pabc,pa,pb,pc->p", G, wx, wy, wth) + (1.0 - stay) * vfar
-        J = self.u_cost.reshape(-1) + self.scenario.cost.gamma * EV
+        J = control_cost(U, self.scenario.cost.R_matrix) + self.scenario.cost.gamma * EV
         return self._applied(U[int(np.argmin(J))])
 
     def _applied(self, u: np.ndarray) -> np.ndarray:
