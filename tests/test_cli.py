@@ -144,3 +144,98 @@ def test_a_csv_path_given_with_set_is_relative_to_the_working_folder(cli, tmp_pa
 def test_a_mujoco_start_where_the_chassis_does_not_fit_is_refused(cli):
     code, _, err = cli("run", "--sim", "mujoco", "--set", "robot.start=[2.95, 0.0, 1.57]")
     assert code == 2 and "robot.start" in err and "chassis does not fit" in err
+
+
+def test_options_of_a_component_not_in_use_are_a_one_line_warning(cli):
+    code, _, err = cli("run", "--set", "time.duration=5", "--set", "cec.horizon=15",
+                       "--set", "video.fps=10", "--quiet")
+    assert code == 0
+    lines = err.strip().splitlines()
+    assert len(lines) == 2
+    assert "warning" in lines[0] and "cec.horizon" in lines[0] and "--controller baseline" in lines[0]
+    assert "video.fps" in lines[1] and "no --video" in lines[1]
+    code, _, err = cli("run", "--set", "time.duration=5", "--set", "baseline.k_v=0.5", "--quiet")
+    assert code == 0 and err == ""
+
+
+def test_sweep_warns_of_options_for_controllers_it_does_not_run(cli, tmp_path):
+    code, _, err = cli("sweep", "--grid", "cec.margin=0.1,0.2", "--set", "time.duration=5",
+                       "--out", tmp_path / "s", "--quiet")
+    assert code == 0
+    assert err.count("\n") == 1 and "cec.margin" in err and "--controllers baseline" in err
+
+
+def test_a_mistyped_option_names_the_sub_command(cli):
+    code, _, err = cli("run", "--controler", "cec")
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("tracking run: error: unrecognized arguments: --controler")
+    code, _, err = cli("gpi", "solve", "--out", "p.npz", "--bogus")
+    assert code == 2 and err.startswith("tracking gpi solve: error: unrecognized arguments")
+
+
+def test_the_summary_names_the_values_set_on_the_scenario(cli):
+    code, out, _ = cli("run", "--set", "reference.kind=circle", "--set", "time.duration=5")
+    assert code == 0
+    assert out.splitlines()[0].startswith(
+        "baseline on lissajous with reference.kind=circle time.duration=5 (kinematic")
+
+
+def test_sweep_help_reads_95_percent(cli):
+    code, out, _ = cli("sweep", "--help")
+    assert code == 0 and "95% CI" in out and "%%" not in out
+
+
+def _on_a_terminal(args: list[str], tmp_path) -> str:
+    """Run ``tracking ARGS`` with stderr on a pseudo-terminal; return what it showed."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XDG_CACHE_HOME=str(tmp_path / "cache"))
+    proc = subprocess.Popen([sys.executable, "-m", "tracking", *args], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # the terminal closed with the process
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=120)
+    os.close(master)
+    assert proc.returncode == 0, b"".join(chunks)
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_progress_shows_on_a_terminal_by_default_and_quiet_silences_it(tmp_path):
+    shown = _on_a_terminal(["run", "--set", "time.duration=20"], tmp_path)
+    assert "baseline/kinematic" in shown and "/40 [" in shown  # tqdm's bar
+    assert _on_a_terminal(["run", "--set", "time.duration=20", "--quiet"], tmp_path) == ""
+    # not a terminal: no bar unless asked for
+    code = subprocess.run([sys.executable, "-m", "tracking", "run", "--set",
+                           "time.duration=20"], cwd=tmp_path, capture_output=True, text=True,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+    assert code.returncode == 0 and code.stderr == ""
+
+
+def test_gpi_says_when_it_solves_and_where_it_caches(tmp_path):
+    tiny = ["--set", "gpi.n_xy=5", "--set", "gpi.xy_half_width=1.0",
+            "--set", "gpi.xy_center_spacing=0.3", "--set", "gpi.n_theta=6",
+            "--set", "gpi.theta_center_spacing=0.8", "--set", "gpi.n_v=2", "--set", "gpi.n_w=3",
+            "--set", "time.duration=10", "--controller", "gpi"]
+    shown = _on_a_terminal(["run", *tiny], tmp_path)
+    line = next(x for x in shown.splitlines() if "gpi: solving the policy" in x)
+    cached = list((tmp_path / "cache" / "tracking" / "gpi").glob("*.npz"))
+    assert len(cached) == 1 and str(cached[0]) in line
+    assert "gpi solve" in shown  # the solver's bar
+    again = _on_a_terminal(["run", *tiny], tmp_path)  # from the cache: nothing to say
+    assert "solving" not in again
+    (cached[0]).unlink()
+    assert _on_a_terminal(["run", *tiny, "--quiet"], tmp_path) == ""
+    assert cached[0].exists()

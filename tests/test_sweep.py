@@ -179,3 +179,73 @@ def test_sweep_checks_what_only_the_plant_can_before_running(cli, tmp_path):
                        "--out", tmp_path / "x", "--no-progress")
     assert code == 2 and "not a whole number of physics steps" in err
     assert not (tmp_path / "x").exists()
+
+
+def _loopback(ip: str) -> bool:
+    import ipaddress
+
+    addr = ipaddress.ip_address(ip.split("%")[0])
+    if getattr(addr, "ipv4_mapped", None) is not None:
+        addr = addr.ipv4_mapped
+    return addr.is_loopback
+
+
+def _watch_sockets(proc: subprocess.Popen, timeout: float = 240) -> dict[str, set]:
+    """Sample the listening (TCP) and bound (UDP) sockets of ``proc``'s process tree
+    until it exits: {process name: {(ip, port)}}."""
+    import psutil
+
+    seen: dict[str, set] = {}
+    root = psutil.Process(proc.pid)
+    deadline = time.time() + timeout
+    while proc.poll() is None and time.time() < deadline:
+        try:
+            tree = [root, *root.children(recursive=True)]
+        except psutil.Error:
+            break
+        for p in tree:
+            try:
+                conns = p.net_connections(kind="inet")
+                name = p.name()
+            except psutil.Error:
+                continue
+            for c in conns:
+                if c.laddr and (c.status == psutil.CONN_LISTEN or c.type == 2):
+                    seen.setdefault(name, set()).add((c.laddr.ip, c.laddr.port))
+        time.sleep(0.1)
+    return seen
+
+
+def test_a_local_ray_sweep_listens_on_loopback_only(tmp_path):
+    cmd = [sys.executable, "-m", "tracking", "sweep", "--backend", "ray", "--workers", "2",
+           "--seeds", "0-11", "--set", "time.duration=30", "--out", str(tmp_path / "s"),
+           "--quiet"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", None)
+    proc = subprocess.Popen(cmd, env=env, cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    seen = _watch_sockets(proc)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "gcs_server" in seen and "raylet" in seen, f"Ray's servers never seen: {seen}"
+    outside = {name: sorted(a for a in addrs if not _loopback(a[0]))
+               for name, addrs in seen.items()}
+    assert not any(outside.values()), f"listening outside loopback: {outside}"
+    assert len(read_rows(tmp_path / "s" / "runs.jsonl")) == 12
+
+
+def test_ray_imported_before_the_sweep_is_refused_rather_than_exposed(tmp_path):
+    # A process that imported Ray in cluster mode (Ray's default on Linux) cannot have a
+    # loopback-only local instance: the sweep refuses in one line and starts no Ray at all.
+    code = ("import ray, sys\n"
+            "from tracking.cli import main\n"
+            f"sys.exit(main(['sweep', '--backend', 'ray', '--out', {str(tmp_path / 's')!r},"
+            " '--quiet']))\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", None)
+    proc = subprocess.Popen([sys.executable, "-c", code], env=env, cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = _watch_sockets(proc)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and err.count("\n") == 1 and "loopback" in err, err
+    assert not seen, f"Ray was started: {seen}"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import os
+import logging
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,10 +25,61 @@ SCENARIO_TABLES = {"name", "time", "robot", "noise", "reference", "arena", "cost
 
 
 class ArgumentParser(argparse.ArgumentParser):
-    """argparse that reports a usage mistake in one line (exit 2), not usage plus error."""
+    """argparse that reports a usage mistake in one line (exit 2), not usage plus error,
+    naming the sub-command whose arguments were wrong."""
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        # argparse hands arguments it does not know up to the top parser, which would
+        # blame `tracking` for a mistyped option of `tracking run`: parse them here.
+        ns, extra = super().parse_known_args(args, namespace)
+        if extra and self._subparsers is not None:
+            command = self._command_parser(ns)
+            if command is not None:
+                command.error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns, extra
+
+    def _command_parser(self, ns) -> argparse.ArgumentParser | None:
+        """The innermost sub-command parser chosen in ``ns``, or None."""
+        parser: argparse.ArgumentParser = self
+        found = None
+        while parser._subparsers is not None:
+            action = next((a for a in parser._subparsers._group_actions
+                           if isinstance(a, argparse._SubParsersAction)), None)
+            name = getattr(ns, action.dest, None) if action else None
+            if name is None or name not in action.choices:
+                break
+            parser = found = action.choices[name]
+        return found
+
+
+class _Stderr(logging.Handler):
+    """Messages of the ``tracking`` logger, one line each on the current stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(self.format(record), file=sys.stderr)
+
+
+def configure_messages(quiet: bool) -> None:
+    """Show the library's progress messages (the ``tracking`` logger at INFO: a GPI solve
+    and where it is cached, a folder created for an output) unless ``quiet``."""
+    log = logging.getLogger("tracking")
+    log.setLevel(logging.WARNING if quiet else logging.INFO)
+    log.propagate = False
+    if not any(isinstance(h, _Stderr) for h in log.handlers):
+        log.addHandler(_Stderr())
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """A progress bar: as ``--progress/--no-progress`` say, else when stderr is a
+    terminal; never with ``--quiet``."""
+    if getattr(args, "quiet", False):
+        return False
+    if getattr(args, "progress", None) is not None:
+        return bool(args.progress)
+    return sys.stderr.isatty()
 
 
 def option_namespaces() -> set[str]:
@@ -82,6 +133,16 @@ def check_option_sets(option_sets: dict[str, dict[str, Any]]) -> None:
             build_options(VideoOptions, ns, values)
 
 
+def warn_unused(command: str, option_sets: dict[str, dict[str, Any]], used: set[str],
+                why: str) -> None:
+    """One warning line per namespace of ``--set`` options this command does not use (a
+    ``cec.*`` option on a baseline run): accepted, since they are valid, but said."""
+    for ns in sorted(set(option_sets) - used):
+        keys = ", ".join(f"{ns}.{k}" for k in option_sets[ns])
+        logging.getLogger("tracking").warning(
+            f"tracking {command}: warning: --set {keys}: not used by this run ({why})")
+
+
 def seed(text: str) -> int:
     """argparse type of a noise seed: a whole number >= 0 (numpy's seeds are)."""
     try:
@@ -95,37 +156,46 @@ def seed(text: str) -> int:
 
 def check_outputs(paths: dict[str, str | None], force: bool) -> None:
     """Before any work: refuse to overwrite a user's existing file without ``--force``, to
-    write two outputs to one path, or to write where no file can be made (the folder is
-    created when missing, as writing would)."""
-    seen: dict[Path, str] = {}
+    write two outputs to one path, or to write where no file can be made. A missing folder
+    is created, with a message saying so; ``-`` (stdout), a
+    character device or a FIFO is written in place (see :mod:`tracking.files`)."""
+    from tracking.files import STDOUT, in_place, output_problem
+
+    seen: dict[str, str] = {}
     for flag, path in paths.items():
         if path is None:
             continue
         p = Path(path)
-        key = p.resolve()
+        key = "stdout" if path == STDOUT else str(p.resolve())
         if key in seen:
             raise UserError(f"{flag} {path}: the same file as {seen[key]}")
         seen[key] = flag
-        if p.is_dir():
-            raise UserError(f"{flag} {path}: is a directory")
-        if p.exists() and not force:
-            raise UserError(f"{flag} {path}: file exists (pass --force to overwrite)")
-        parent = p.parent
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UserError(f"{flag} {path}: cannot create the folder {parent}: "
-                            f"{exc.strerror or exc}") from None
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise UserError(f"{flag} {path}: the folder {parent} is not writable")
+        if path != STDOUT and not in_place(path):
+            if p.is_dir():
+                raise UserError(f"{flag} {path}: is a directory")
+            if p.exists() and not force:
+                raise UserError(f"{flag} {path}: file exists (pass --force to overwrite)")
+            folder = p.resolve().parent
+            if not folder.exists():
+                try:
+                    folder.mkdir(parents=True)
+                except OSError as exc:
+                    raise UserError(f"{flag} {path}: cannot create the folder {folder}: "
+                                    f"{exc.strerror or exc}") from None
+                logging.getLogger("tracking").info(f"created the folder {folder} for {flag}")
+        problem = output_problem(path)
+        if problem:
+            raise UserError(f"{flag} {path}: {problem}")
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write JSON through a temporary file and a rename: never a half-written result."""
-    from tracking.files import atomic_output
+    """Write strict JSON (a non-finite number becomes null) through a temporary file and
+    a rename: never a half-written result."""
+    from tracking.files import atomic_output, nulled_non_finite
 
+    data, _ = nulled_non_finite(data)
     with atomic_output(path) as fh:
-        json.dump(data, fh, indent=2)
+        json.dump(data, fh, indent=2, allow_nan=False)
         fh.write("\n")
 
 
@@ -145,6 +215,7 @@ def build_parser() -> ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_messages(getattr(args, "quiet", False))
     try:
         return int(args.func(args) or 0)
     except UserError as exc:

@@ -3,10 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 
-from tracking.cli import check_option_sets, check_outputs, parse_sets, seed, write_json_atomic
+from tracking.cli import (
+    check_option_sets,
+    check_outputs,
+    parse_sets,
+    seed,
+    show_progress,
+    warn_unused,
+    write_json_atomic,
+)
 from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
+from tracking.files import STDOUT
+from tracking.gpi.policy_file import PolicyMismatch
 from tracking.scenario import builtin_names, load_scenario
 from tracking.sim import SIMULATORS, make_simulator
 
@@ -41,8 +53,10 @@ def register(sub) -> None:
     p.add_argument("--policy", metavar="PATH", help="a policy file from `tracking gpi solve` "
                    "for --controller gpi (default: solve, or reuse the cached solve)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
-    p.add_argument("--progress", action="store_true", help="show a progress bar")
-    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="a progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing on success: no summary, progress bar or message")
     p.set_defaults(func=cmd_run)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios",
@@ -60,6 +74,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
     check_option_sets(option_sets)
+    warn_unused("run", option_sets, {args.controller, args.sim} | ({"video"} if args.video
+                                                                   else set()),
+                f"--controller {args.controller} --sim {args.sim}"
+                + ("" if args.video else ", no --video"))
     video_options = None
     if args.video:
         from tracking.options import build_options
@@ -82,8 +100,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             from tracking.render import open_video
 
             recorder, observers = open_video(args.video, scenario, simulator, video_options)
-        result = run(scenario, simulator, controller, seed=args.seed, observers=observers,
-                     record_plans=False, progress=args.progress)
+        try:
+            result = run(scenario, simulator, controller, seed=args.seed,
+                         observers=observers, record_plans=False,
+                         progress=show_progress(args))
+        except PolicyMismatch as exc:
+            raise UserError(f"{exc}; solve it for this run with `{solve_command(args)}`") \
+                from None
         if recorder is not None:
             recorder.finish()
     finally:
@@ -91,7 +114,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             recorder.close()
         simulator.close()
     if not args.quiet:
-        print(result.summary())
+        # the summary keeps out of a result file written to stdout
+        print(result.summary(), file=sys.stderr if STDOUT in (args.json,) else sys.stdout)
     if args.json:
         write_json_atomic(args.json, result.to_json())
     if args.plot:
@@ -99,6 +123,25 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         plot_run(result, args.plot)
     return 0
+
+
+def solve_command(args: argparse.Namespace) -> str:
+    """The `tracking gpi solve` command whose policy fits this run: same scenario, plant,
+    scenario values, gpi solver options and plant options."""
+    from tracking.cli import SCENARIO_TABLES
+    from tracking.gpi.options import ONLINE_FIELDS
+
+    keep = []
+    for item in args.set:
+        top, _, rest = item.partition("=")[0].strip().partition(".")
+        if top in SCENARIO_TABLES or top == args.sim or (top == "gpi"
+                                                          and rest not in ONLINE_FIELDS):
+            keep.append(item)
+    words = ["tracking", "gpi", "solve", "--scenario", args.scenario, "--sim", args.sim]
+    for item in keep:
+        words += ["--set", item]
+    words += ["--out", args.policy or "policy.npz", "--force"]
+    return shlex.join(words)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

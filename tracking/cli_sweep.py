@@ -15,7 +15,7 @@ def register(sub) -> None:
         "sweep", help="run a grid of settings x controllers x simulators x seeds",
         description="Run every combination of --grid values, controllers, simulators and "
         "seeds; rows stream into OUT/runs.csv and OUT/runs.jsonl as runs finish, with "
-        "per-configuration mean, std and 95%% CI in OUT/aggregate.csv. A stopped sweep "
+        "per-configuration mean, std and 95% CI in OUT/aggregate.csv. A stopped sweep "
         "resumes with --resume.")
     add_problem_arguments(p)
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
@@ -39,7 +39,10 @@ def register(sub) -> None:
                    help="parallel runs (default: the machine's cores)")
     p.add_argument("--address", default=None,
                    help="with --backend ray: the cluster's address (default: start a local one)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="a progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing on success: no summary, progress bar or message")
     p.set_defaults(func=cmd_sweep)
 
     r = sub.add_parser("report", help="write a Markdown report and figures of a sweep",
@@ -52,7 +55,7 @@ def register(sub) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tracking.cli import parse_sets
+    from tracking.cli import parse_sets, show_progress, warn_unused
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
     from tracking.scenario import parse_value
@@ -63,22 +66,27 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if args.retry_failed and not args.resume:
         raise UserError("--retry-failed: goes with --resume")
-    parse_sets(args.set)  # checks the fixed items' keys and syntax
+    _, option_sets = parse_sets(args.set)  # checks the fixed items' keys and syntax
     fixed = [(key.strip(), parse_value(text.strip()))
              for key, _, text in (item.partition("=") for item in args.set)]
     grid = parse_grid(args.grid)
-    parse_sets([f"{k}=1" for k, _ in grid])  # the swept keys' names
+    controllers = parse_names(args.controllers, CONTROLLERS, "--controllers")
+    sims = parse_names(args.sims, SIMULATORS, "--sims")
+    for ns, values in parse_sets([f"{k}=1" for k, _ in grid])[1].items():  # swept keys
+        option_sets.setdefault(ns, {}).update(values)
+    warn_unused("sweep", option_sets, {*controllers, *sims},
+                f"--controllers {','.join(controllers)} --sims {','.join(sims)}")
     spec = SweepSpec(
-        scenario=args.scenario, grid=grid,
-        controllers=parse_names(args.controllers, CONTROLLERS, "--controllers"),
-        sims=parse_names(args.sims, SIMULATORS, "--sims"),
+        scenario=args.scenario, grid=grid, controllers=controllers, sims=sims,
         seeds=parse_seeds(args.seeds), noise=args.noise, fixed=tuple(fixed),
     )
     store = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                       address=args.address, resume=args.resume,
-                      retry_failed=args.retry_failed, progress=not args.no_progress)
+                      retry_failed=args.retry_failed, progress=show_progress(args))
     rows = store.ordered_rows()
     failed = [r for r in rows if r.get("status") != "ok"]
+    if args.quiet:
+        return 0
     print(f"{len(rows)} runs in {args.out} ({len(failed)} failed): runs.csv, runs.jsonl, "
           "aggregate.csv")
     for r in failed[:5]:

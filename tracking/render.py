@@ -82,6 +82,15 @@ _MAX_SEGMENTS = 1000  # per polyline, to bound the scene size and the time per f
 _TRAIL_STEP = 0.02  # [m] between two trail points
 
 
+def _font_scale(width: int) -> mujoco.mjtFontScale:
+    """Text sized to the frame, so the text cue fits across it."""
+    if width <= 400:
+        return mujoco.mjtFontScale.mjFONTSCALE_50
+    if width <= 960:
+        return mujoco.mjtFontScale.mjFONTSCALE_100
+    return mujoco.mjtFontScale.mjFONTSCALE_150
+
+
 def _error_colour(error: float) -> np.ndarray:
     """Green at 0 m, yellow at 0.25 m, red from 0.5 m of position error."""
     s = min(max(error / 0.5, 0.0), 1.0)
@@ -116,7 +125,8 @@ class VideoRecorder:
         vis.offheight = max(int(vis.offheight), opt.height)
         self.model.vis.quality.offsamples = opt.msaa
         try:
-            self.renderer = mujoco.Renderer(self.model, height=opt.height, width=opt.width)
+            self.renderer = mujoco.Renderer(self.model, height=opt.height, width=opt.width,
+                                            font_scale=_font_scale(opt.width))
         except Exception as exc:  # EGL/OSMesa failures surface as many exception types
             raise GLError(gl_help(f"{type(exc).__name__}: {exc}")) from None
         flags = self.renderer.scene.flags
@@ -169,18 +179,31 @@ class VideoRecorder:
             mujoco.mjv_connector(arrow, mujoco.mjtGeom.mjGEOM_ARROW, 0.015,
                                  np.array([pose[0], pose[1], 0.12]), np.array([*tip, 0.12]))
         label = self._add(scene, mujoco.mjtGeom.mjGEOM_LABEL, [0.1, 0.1, 0.1],
-                          self._label_position(pose), _WHITE)
+                          self._label_position(data, pose), _WHITE)
         if label is not None:
-            label.label = f"t {t:5.1f} s  |p-r| {error:4.2f} m  |th-a| {heading:4.2f} rad"
+            label.label = self.label_text(t, error, heading)
         pixels = self.renderer.render()
         self._writer.append_data(pixels)
         self.frames += 1
         return pixels
 
-    def _label_position(self, pose: np.ndarray) -> list[float]:
-        """Top-left inside the arena for the fixed cameras, over the robot for `follow`."""
+    @staticmethod
+    def label_text(t: float, error: float, heading: float) -> str:
+        """The text cue of a frame."""
+        return f"t {t:.1f} s  |p-r| {error:.2f} m  |th-a| {heading:.2f} rad"
+
+    def _label_position(self, data: mujoco.MjData, pose: np.ndarray) -> list[float]:
+        """Top-left inside the arena for the fixed cameras; for `follow`, which moves
+        with the robot, a point 1 m in front of the camera that projects near the frame's
+        top-left corner, so the text (drawn rightwards from it) stays in the frame."""
         if self.options.camera == "follow":
-            return [pose[0], pose[1], 0.3]
+            cam = self._camera.fixedcamid
+            pos, rot = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
+            half_h = math.tan(math.radians(self.model.cam_fovy[cam]) / 2.0)
+            half_w = half_h * self.options.width / self.options.height
+            # camera frame: x right, y up, looking along -z
+            point = pos - rot[:, 2] + rot[:, 0] * (-0.95 * half_w) + rot[:, 1] * (0.8 * half_h)
+            return [float(v) for v in point]
         xmin, xmax, ymin, ymax = self.scenario.arena.bounds
         return [xmin + 0.05 * (xmax - xmin), ymax - 0.05 * (ymax - ymin), 0.3]
 
@@ -276,7 +299,12 @@ class PoseReplay:
         q[self._adr:self._adr + 3] = (pose[0], pose[1], self._z)
         q[self._adr + 3:self._adr + 7] = yaw_quat(pose[2])
         self.data.time = t
+        # Positions of bodies and geoms, then the centres of mass the tracking camera
+        # follows, then cameras and lights: without the last two the frame is lit from
+        # nowhere and the follow camera stays where the run started.
         mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
         self.recorder.frame(self.data, t)
 
     def __call__(self, k: int, state: np.ndarray, sim: Any, controller: Any) -> None:

@@ -46,7 +46,15 @@ class RunResult:
         return len(self.controls)
 
     def to_json(self) -> dict[str, Any]:
-        """The result file of SPEC.md."""
+        """The result file of SPEC.md, strict JSON: a non-finite figure is written as null
+        and its dotted key listed under ``non_finite``."""
+        from tracking.files import nulled_non_finite
+
+        data, found = nulled_non_finite(self._json())
+        data["non_finite"] = found
+        return data
+
+    def _json(self) -> dict[str, Any]:
         return {
             "scenario": self.scenario.name,
             "controller": self.controller,
@@ -65,7 +73,9 @@ class RunResult:
         """A short summary in the manner of the report."""
         m = self.metrics
         return "\n".join([
-            f"{self.controller} on {self.scenario.name} ({self.sim}, noise "
+            f"{self.controller} on {self.scenario.name}"
+            + (f" with {' '.join(self.scenario.overrides)}" if self.scenario.overrides else "")
+            + f" ({self.sim}, noise "
             f"{'on' if self.noise else 'off'}, seed {self.seed}, {self.steps} steps, "
             f"robot radius {self.scenario.robot.radius:.3f} m)",
             f"Total time: {self.wall_time_s:.3f} s",

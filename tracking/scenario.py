@@ -20,6 +20,7 @@ from tracking.reference import KINDS, CsvReference, Reference
 BUILTIN_DIR = Path(__file__).parent / "scenarios"
 SET_SOURCE = "--set"
 MAX_STEPS = 10_000_000  # a run's arrays stay well inside memory
+MAX_WEIGHT = 1e6  # cost weights above this leave the solvers no usable scaling
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,7 @@ class Scenario:
     arena: ArenaConfig = ArenaConfig()
     cost: CostConfig = CostConfig()
     source: str = "built-in"
+    overrides: tuple[str, ...] = ()  # the ``--set`` items applied, "key=value", for display
 
     @property
     def dt(self) -> float:
@@ -220,19 +222,22 @@ def scenario_from_dict(
         w_range=tuple(r.interval("robot", "w_range", RobotConfig.w_range)),
         radius=r.number("robot", "radius", 0.0, nonnegative=True),
     )
-    sigma = r.vector("noise", "sigma", NoiseConfig.sigma, 3)
-    if any(s < 0 for s in sigma):
-        r.fail("noise", "sigma", f"standard deviations must be >= 0, got {sigma}")
-
     bounds = r.vector("arena", "bounds", ArenaConfig.bounds, 4)
     if not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
         r.fail("arena", "bounds", f"need xmin < xmax and ymin < ymax, got {bounds}")
+    sigma = r.vector("noise", "sigma", NoiseConfig.sigma, 3)
+    if any(s < 0 for s in sigma):
+        r.fail("noise", "sigma", f"standard deviations must be >= 0, got {sigma}")
+    extent = max(bounds[1] - bounds[0], bounds[3] - bounds[2])
+    if max(sigma[:2]) > extent or sigma[2] > 2.0 * math.pi:
+        r.fail("noise", "sigma", f"must be at most the arena's size {extent:g} m in x and y "
+               f"and 2π rad in θ (a step's noise), got {sigma}")
     obstacles = r.obstacles()
     arena = ArenaConfig(bounds=tuple(bounds), obstacles=obstacles)
 
     cost = CostConfig(
         Q=r.spd_matrix("cost", "Q", 10.0),
-        q=r.number("cost", "q", 10.0, positive=True),
+        q=r.number("cost", "q", 10.0, positive=True, at_most=MAX_WEIGHT),
         R=r.spd_matrix("cost", "R", 1.0),
         gamma=r.number("cost", "gamma", 0.9),
     )
@@ -249,6 +254,8 @@ def scenario_from_dict(
     return Scenario(
         name=name, time=TimeConfig(dt, duration), robot=robot, noise=NoiseConfig(tuple(sigma)),
         reference=reference, arena=arena, cost=cost, source=source,
+        overrides=tuple(f"{k}={v if isinstance(v, str) else json.dumps(v)}"
+                        for k, v in (overrides or {}).items()),
     )
 
 
@@ -323,7 +330,8 @@ class _Reader:
             self.fail(table, key, f"must be a {typ.__name__}, got {val!r}")
         return val
 
-    def number(self, table, key, default, *, positive=False, nonnegative=False) -> float:
+    def number(self, table, key, default, *, positive=False, nonnegative=False,
+               at_most: float | None = None) -> float:
         v = self.get(table, key, default)
         if not _is_number(v) or not math.isfinite(v):
             self.fail(table, key, f"must be a finite number, got {v!r}")
@@ -331,6 +339,8 @@ class _Reader:
             self.fail(table, key, f"must be > 0, got {v}")
         if nonnegative and v < 0:
             self.fail(table, key, f"must be >= 0, got {v}")
+        if at_most is not None and v > at_most:
+            self.fail(table, key, f"must be <= {at_most:g}, got {v:g}")
         return float(v)
 
     def vector(self, table, key, default, n: int) -> list[float]:
@@ -364,6 +374,9 @@ class _Reader:
             eig = np.linalg.eigvalsh(m)
             if eig.min() <= 0:
                 self.fail(table, key, f"must be positive definite (eigenvalues {eig.round(6)})")
+        top = float(np.abs(m).max())
+        if top > MAX_WEIGHT:
+            self.fail(table, key, f"weights must be <= {MAX_WEIGHT:g}, got {top:g}")
         return tuple(tuple(float(x) for x in row) for row in m)
 
     def obstacles(self) -> tuple[tuple[float, float, float], ...]:

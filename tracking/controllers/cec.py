@@ -59,6 +59,9 @@ _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Sma
                 "Solved_To_Acceptable_Level"}
 
 
+MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
+
+
 @dataclass(frozen=True)
 class CecOptions:
     """Controller settings (``--set cec.KEY=VALUE``); the problem's numbers (cost weights,
@@ -76,8 +79,9 @@ class CecOptions:
     rescue: bool = True  # IPOPT from a cold start: first step and last retry of a failed one
 
     def __post_init__(self):
-        if self.horizon < 1:
-            raise OptionError("horizon", f"must be >= 1, got {self.horizon}")
+        if not 1 <= self.horizon <= MAX_HORIZON:
+            raise OptionError("horizon", f"must be in 1..{MAX_HORIZON} steps (the NLP and its "
+                              f"time per step grow with it), got {self.horizon}")
         if not np.isfinite(self.margin) or self.margin < 0:
             raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
         if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:

@@ -8,6 +8,7 @@ the policy file and the cache.
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 
@@ -75,7 +76,11 @@ def obtain_policy(scenario: Scenario, options: GPIOptions) -> tuple[PolicyData, 
             return data, opts, f"cache {path}"
         except Exception as exc:  # a damaged cache entry is ours: say so and solve again
             print(f"gpi: ignoring cached policy {path}: {exc}", file=sys.stderr)
-    callback, bar = tqdm_progress()
+    log = logging.getLogger("tracking")
+    where = f"caching it at {path}" if options.cache else "not caching it (gpi.cache=false)"
+    log.info(f"gpi: solving the policy for scenario {scenario.name} (no solved one for this "
+             f"scenario and grid yet), {where}")
+    callback, bar = tqdm_progress(disable=None if log.isEnabledFor(logging.INFO) else True)
     try:
         data, _, _ = solve_policy(scenario, options, callback)
     finally:

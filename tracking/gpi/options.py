@@ -77,12 +77,31 @@ class GPIOptions:
         need(self.lookahead_w >= 2, "lookahead_w", "must be an integer >= 2")
         need(self.max_iterations >= 1, "max_iterations", "must be an integer >= 1")
         need(self.eval_sweeps >= 0, "eval_sweeps", "must be an integer >= 0")
+        # Too many nodes for the centre spacing: blame the key the user moved from its
+        # default (the node count when both or neither moved), and give its limit.
+        default = {f.name: f.default for f in fields(GPIOptions)}
         uniform = 2.0 * self.xy_half_width / (self.n_xy - 1)
-        need(self.xy_center_spacing <= uniform * (1 + 1e-12), "xy_center_spacing",
-             f"must be <= the uniform spacing {uniform:.4g} m of n_xy nodes over the range")
+        if self.xy_center_spacing > uniform * (1 + 1e-12):
+            if self.n_xy == default["n_xy"] and self.xy_center_spacing != default[
+                    "xy_center_spacing"]:
+                raise OptionError("xy_center_spacing", f"must be <= {uniform:.4g} m, the "
+                                  f"uniform spacing of n_xy = {self.n_xy} nodes over "
+                                  f"±{self.xy_half_width:g} m, got {self.xy_center_spacing:g}")
+            most = 2 * int(self.xy_half_width / self.xy_center_spacing + 1e-9) + 1
+            raise OptionError("n_xy", f"must be <= {most} for nodes at least "
+                              f"xy_center_spacing = {self.xy_center_spacing:g} m apart over "
+                              f"±{self.xy_half_width:g} m, got {self.n_xy}")
         uniform_th = 2.0 * math.pi / self.n_theta
-        need(self.theta_center_spacing <= uniform_th * (1 + 1e-12), "theta_center_spacing",
-             f"must be <= the uniform spacing {uniform_th:.4g} rad of n_theta nodes")
+        if self.theta_center_spacing > uniform_th * (1 + 1e-12):
+            if self.n_theta == default["n_theta"] and self.theta_center_spacing != default[
+                    "theta_center_spacing"]:
+                raise OptionError("theta_center_spacing", f"must be <= {uniform_th:.4g} rad, "
+                                  f"the uniform spacing of n_theta = {self.n_theta} nodes, "
+                                  f"got {self.theta_center_spacing:g}")
+            most = 2 * int(math.pi / self.theta_center_spacing + 1e-9)
+            raise OptionError("n_theta", f"must be <= {most} for nodes at least "
+                              f"theta_center_spacing = {self.theta_center_spacing:g} rad apart, "
+                              f"got {self.n_theta}")
 
     def solver_dict(self) -> dict[str, Any]:
         """The options that define the solved problem (stored in policy files)."""

@@ -171,15 +171,19 @@ def load_policy(path: str | Path) -> PolicyData:
         raise UserError(f"{what} ({type(exc).__name__}: {exc})") from None
 
 
+class PolicyMismatch(UserError):
+    """A policy file solved for another scenario (or the same one seen by another plant:
+    MuJoCo's footprint radius). The command line adds the exact command to solve it."""
+
+
 def check_compatible(data: PolicyData, path: str | Path, scenario: Scenario,
                      options: GPIOptions) -> GPIOptions:
     """Refuse a policy solved for another scenario or grid; return the options with the
     file's solver options filled in where the run left them at their defaults."""
     fp = scenario.fingerprint()
     if data.fingerprint != fp:
-        raise UserError(f"{path}: policy was solved for another scenario (fingerprint "
-                        f"{data.fingerprint}, this scenario is {fp}); solve it again with "
-                        "`tracking gpi solve`")
+        raise PolicyMismatch(f"{path}: policy was solved for another scenario or plant "
+                             f"(fingerprint {data.fingerprint}, this run's is {fp})")
     defaults = GPIOptions()
     merged: dict[str, Any] = {}
     for name in GPIOptions.solver_field_names():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,11 @@ def run_sweep(
     store = SweepStore(out_dir, spec)
     store.open(resume=resume, retry_failed=retry_failed)
     tasks = store.pending(spec.tasks())
+    if resume:
+        total = len(spec.tasks())
+        logging.getLogger("tracking").info(
+            f"sweep: resuming {out_dir}: skipping {total - len(tasks)} of {total} runs "
+            f"already recorded, {len(tasks)} to run")
     bar: Any = None
     if progress and tasks:
         from tqdm import tqdm

@@ -10,10 +10,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from tracking.files import nulled_non_finite
 from tracking.sweep.spec import Task
 
 THREAD_ENV = {
@@ -72,6 +74,9 @@ def run_task(task: Task) -> dict[str, Any]:
         for col in METRIC_COLUMNS:
             row.setdefault(col, None)
     row["run_wall_s"] = time.perf_counter() - start
+    row, found = nulled_non_finite(row)
+    if found:
+        row["non_finite"] = ",".join(found)  # the metrics that were NaN or infinite
     return row
 
 
@@ -116,13 +121,40 @@ def run_local(tasks: Sequence[Task], workers: int,
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+LOCAL_RAY_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"  # "0": Ray keeps a local node on loopback
+
+
+def _start_local_ray(ray: Any, workers: int, kwargs: dict[str, Any]) -> None:
+    """Start a Ray instance on this machine reachable on loopback only: every Ray process
+    binds 127.0.0.1, and there is no dashboard.
+
+    On Linux Ray replaces a loopback ``_node_ip_address`` with the host's address unless
+    its cluster mode is off (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, read when Ray is
+    imported; :func:`run_ray` sets it before importing Ray). The node's address is checked
+    after the start, and a non-loopback node is shut down at once."""
+    from tracking.errors import UserError
+
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    if getattr(constants, "ENABLE_RAY_CLUSTER", False):
+        raise UserError("--backend ray: Ray was imported in this process before the sweep "
+                        f"with cluster mode on; set {LOCAL_RAY_ENV}=0 before importing Ray "
+                        "for a local instance on loopback, or pass --address of a cluster")
+    ray.init(num_cpus=workers, include_dashboard=False, _node_ip_address="127.0.0.1", **kwargs)
+    addresses = {node.get("NodeManagerAddress") for node in ray.nodes()}
+    if addresses != {"127.0.0.1"}:
+        ray.shutdown()
+        raise UserError(f"--backend ray: the local Ray node came up on {sorted(addresses)}, "
+                        "not on loopback only; it was shut down")
+
+
 def run_ray(tasks: Sequence[Task], workers: int, address: str | None,
             on_row: Callable[[dict[str, Any]], None]) -> None:
-    """Submit the tasks to a Ray cluster at ``address``, or to a local one started here
-    (on loopback, ``workers`` CPUs) when no address is given; rows as runs finish."""
-    if address is None:
-        # A local instance binds to loopback only (Ray otherwise picks the host's address).
-        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    """Submit the tasks to a Ray cluster at ``address``, or to a local instance started
+    here on loopback with ``workers`` CPUs (:func:`_start_local_ray`) when no address is
+    given; rows as runs finish. Ray's ports have no authentication by default: a cluster
+    on a network is open to anyone who reaches it."""
+    if address is None and "ray" not in sys.modules:
+        os.environ[LOCAL_RAY_ENV] = "0"
     try:
         import ray
     except ImportError:
@@ -132,13 +164,12 @@ def run_ray(tasks: Sequence[Task], workers: int, address: str | None,
                         "(pip install 'tracking[ray]')") from None
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False,
+        kwargs: dict[str, Any] = {"log_to_driver": False,
                                   "runtime_env": {"env_vars": dict(THREAD_ENV)}}
         if address is None:
-            kwargs["num_cpus"] = workers
+            _start_local_ray(ray, workers, kwargs)
         else:
-            kwargs["address"] = address
-        ray.init(**kwargs)
+            ray.init(address=address, **kwargs)
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         pending = [remote.remote(t) for t in tasks]

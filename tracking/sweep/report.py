@@ -83,6 +83,15 @@ def markdown_table(agg: list[dict[str, Any]], keys: list[str],
     return "\n".join(lines)
 
 
+def legend_label(series: str, keys: list[str], values: list[Any]) -> str:
+    """A figure's legend entry: the series and the other swept keys' values,
+    ``cec / kinematic (cost.R = 1, cost.q = 10)``."""
+    if not keys:
+        return series
+    pairs = (f"{k} = {json.dumps(v)}" for k, v in zip(keys, values, strict=True))
+    return f"{series} ({', '.join(pairs)})"
+
+
 def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
                  force: bool = False) -> Path:
     """Write ``SWEEP_DIR/report/report.md`` and its figures; return the Markdown path."""
@@ -124,7 +133,7 @@ def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
                 mean = np.array([_value(r["metrics"][metric], "mean", np.nan) for r in recs])
                 ci = np.array([_value(r["metrics"][metric], "ci95", 0.0) for r in recs])
                 order = np.argsort(x)
-                label = series + (f" ({', '.join(others)} = {other})" if others else "")
+                label = legend_label(series, others, json.loads(other))
                 line, = ax.plot(x[order], mean[order], "o-", label=label)
                 ax.fill_between(x[order], (mean - ci)[order], (mean + ci)[order],
                                 color=line.get_color(), alpha=0.2)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from tracking.errors import UserError
-from tracking.files import atomic_output
+from tracking.files import atomic_output, nulled_non_finite
 from tracking.sweep.execute import METRIC_COLUMNS
 from tracking.sweep.spec import SweepSpec, Task
 
@@ -31,19 +31,35 @@ def columns(spec_keys: Sequence[str]) -> list[str]:
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """Rows of a JSONL file; a torn last line (a killed writer) is dropped."""
-    rows = []
+    """Rows of a JSONL file. Only a torn last line (no newline at its end: a writer killed
+    mid-line) is dropped; any other line that is not a JSON row is an error naming it."""
+    rows: list[dict[str, Any]] = []
+    path = Path(path)
     if not path.exists():
         return rows
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read: {exc}") from None
+    lines = text.split("\n")
+    torn = lines.pop()  # "" when the file ends with a newline
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise UserError(f"{path}: line {number}: not a JSON row ({exc.msg})") from None
+        if not isinstance(row, dict) or "task_id" not in row:
+            raise UserError(f"{path}: line {number}: not a run row (no task_id)")
+        rows.append(row)
+    if torn.strip():
+        try:
+            row = json.loads(torn)
+        except json.JSONDecodeError:
+            row = None  # torn: the run is simply not recorded
+        if isinstance(row, dict) and "task_id" in row:
+            rows.append(row)
     return rows
 
 
@@ -104,9 +120,10 @@ class SweepStore:
 
     def append(self, row: dict[str, Any]) -> None:
         """Record a finished run in both files, flushed to disk before returning."""
+        row, _ = nulled_non_finite(row)
         self.rows[row["task_id"]] = row
         with open(self.jsonl, "a", encoding="utf-8") as fh:
-            fh.write(json.dumps(row) + "\n")
+            fh.write(json.dumps(row, allow_nan=False) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
         with open(self.csv, "a", newline="", encoding="utf-8") as fh:
@@ -115,7 +132,8 @@ class SweepStore:
     def _rewrite(self) -> None:
         """Write both files afresh from the kept rows (compacts torn lines and retries)."""
         ordered = self.ordered_rows()
-        _write_atomic(self.jsonl, "".join(json.dumps(r) + "\n" for r in ordered))
+        _write_atomic(self.jsonl, "".join(json.dumps(r, allow_nan=False) + "\n"
+                                          for r in ordered))
         with atomic_output(self.csv, newline="", encoding="utf-8") as fh:
             w = csv.DictWriter(fh, self.cols, extrasaction="ignore")
             w.writeheader()
@@ -129,7 +147,8 @@ class SweepStore:
 
     def write_aggregate(self) -> list[dict[str, Any]]:
         agg = aggregate(self.ordered_rows(), self.spec.keys)
-        _write_atomic(self.dir / "aggregate.json", json.dumps(agg, indent=2) + "\n")
+        _write_atomic(self.dir / "aggregate.json",
+                      json.dumps(nulled_non_finite(agg)[0], indent=2, allow_nan=False) + "\n")
         group_cols = [*self.spec.keys, "controller", "sim", "noise"]
         cols = [*group_cols, "n", "failed"]
         for m in METRIC_COLUMNS:
