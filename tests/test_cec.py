@@ -273,3 +273,12 @@ def test_bench_cec_quality_reports_noise_off_and_seeds(tmp_path):
     assert len(data["noise_on"]["tracking_error"]) == 2
     assert data["noise_on"]["nan_controls"] == 0
     assert data["noise_off"]["collisions"] == 0
+
+
+def test_horizon_is_bounded_with_a_clear_error(cli):
+    from tracking.controllers.cec import MAX_HORIZON, CecOptions
+
+    code, _, err = cli("run", "--controller", "cec", "--set", "cec.horizon=100")
+    assert code == 2 and err.count("\n") == 1
+    assert f"cec.horizon: must be in 1..{MAX_HORIZON} steps" in err and "got 100" in err
+    assert CecOptions(horizon=MAX_HORIZON).horizon == MAX_HORIZON

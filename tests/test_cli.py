@@ -239,3 +239,12 @@ def test_gpi_says_when_it_solves_and_where_it_caches(tmp_path):
     (cached[0]).unlink()
     assert _on_a_terminal(["run", *tiny, "--quiet"], tmp_path) == ""
     assert cached[0].exists()
+
+
+def test_mujoco_facts_help_prints_usage_and_measures_nothing():
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "mujoco_facts.py"), "--help"],
+                          capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert proc.returncode == 0 and proc.stdout.startswith("usage: mujoco_facts.py")
+    assert "Re-measure the modelling facts" in proc.stdout
+    assert "median" not in proc.stdout and "pitch" not in proc.stdout.lower()

@@ -360,3 +360,36 @@ def test_bench_gpi_refuses_zero_seeds(small_policy, capsys):
     assert main(["bench", "gpi", "--seeds", "0", "--policy", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seeds" in err[0]
+
+
+def test_too_many_nodes_blames_the_key_that_was_set(cli):
+    code, _, err = cli("run", "--controller", "gpi", "--set", "gpi.n_xy=100001")
+    assert code == 2 and err.count("\n") == 1
+    assert "gpi.n_xy: must be <= 61" in err and "got 100001" in err
+    code, _, err = cli("run", "--controller", "gpi", "--set", "gpi.xy_center_spacing=1.0")
+    assert code == 2 and "gpi.xy_center_spacing: must be <= 0.1 m" in err
+    code, _, err = cli("run", "--controller", "gpi", "--set", "gpi.n_theta=100")
+    assert code == 2 and "gpi.n_theta: must be <= 52" in err
+    assert GPIOptions(n_xy=61).n_xy == 61 and GPIOptions(n_theta=52).n_theta == 52
+
+
+def test_a_policy_for_another_plant_gives_the_exact_command_that_fits(tmp_path, cli):
+    import shlex
+
+    tiny = ["--set", "gpi.n_xy=5", "--set", "gpi.xy_half_width=1.0", "--set",
+            "gpi.xy_center_spacing=0.3", "--set", "gpi.n_theta=6", "--set",
+            "gpi.theta_center_spacing=0.8", "--set", "gpi.n_v=2", "--set", "gpi.n_w=3"]
+    policy = tmp_path / "p.npz"
+    assert cli("gpi", "solve", *tiny, "--out", policy, "--quiet")[0] == 0  # kinematic
+    run_args = ["run", "--controller", "gpi", "--sim", "mujoco", "--policy", str(policy),
+                "--set", "time.duration=5", "--set", "gpi.online=policy", *tiny, "--quiet"]
+    code, _, err = cli(*run_args)
+    assert code == 2 and err.count("\n") == 1 and "another scenario or plant" in err
+    command = err.split("`")[-2]
+    words = shlex.split(command)
+    assert words[:7] == ["tracking", "gpi", "solve", "--scenario", "lissajous", "--sim",
+                         "mujoco"]
+    assert "time.duration=5" in words and "gpi.n_xy=5" in words
+    assert "gpi.online=policy" not in words  # online options do not define the problem
+    assert cli(*words[1:])[0] == 0  # the command given, as given
+    assert cli(*run_args)[0] == 0

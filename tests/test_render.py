@@ -144,3 +144,64 @@ def test_bench_mujoco_prints_and_writes_its_figures(tmp_path, capsys):
     assert "real time" in text and "frames/s" in text
     figures = json.loads(out.read_text())
     assert figures["real_time_factor"] > 0 and figures["render"]["fps"] > 0
+
+
+def _rendered_at(scenario, options, pose, t):
+    """The frame a recorder draws for the robot at ``pose`` and time ``t`` with the full
+    physics pipeline (mj_forward), as the MuJoCo plant's frames are."""
+    from tracking.world import BASE_JOINT, yaw_quat
+
+    with VideoRecorder(REPO / "unused.mp4", scenario, options) as rec:
+        data = mujoco.MjData(rec.model)
+        adr = int(rec.model.jnt_qposadr[rec.model.joint(BASE_JOINT).id])
+        data.qpos[adr:adr + 2] = pose[:2]
+        data.qpos[adr + 3:adr + 7] = yaw_quat(pose[2])
+        mujoco.mj_forward(rec.model, data)
+        return rec.frame(data, t).astype(int)
+
+
+@pytest.mark.parametrize("camera", ["top", "follow"])
+def test_kinematic_video_frames_show_what_the_physics_would(tmp_path, camera):
+    from tracking.controllers import make_controller
+    from tracking.render import open_video
+    from tracking.run import run
+    from tracking.sim import make_simulator
+
+    sc = load_scenario("lissajous", {"time.duration": 20.0})
+    options = VideoOptions(width=320, height=240, fps=5, speed=2, trail=False, camera=camera)
+    sim = make_simulator("kinematic", sc, noise=True)
+    recorder, observers = open_video(tmp_path / "k.mp4", sc, sim, options)
+    with recorder:
+        result = run(sc, sim, make_controller("baseline"), seed=0, observers=observers)
+        recorder.finish()
+    frames = iio.imread(tmp_path / "k.mp4").astype(int)
+    assert len(frames) == 51
+    # the last frame is the final pose at t = 20 s: compare with the same pose rendered
+    # through mj_forward (lights and the tracking camera placed)
+    expected = _rendered_at(sc, options, result.states[-1], 20.0)
+    assert frames[-1].mean() > 100  # lit (a frame without lights averages about 11)
+    assert np.abs(frames[-1] - expected).mean() < 4, "the replay differs from the physics"
+    repeats = sum(np.array_equal(a, b) for a, b in zip(frames[:-1], frames[1:], strict=True))
+    assert repeats == 0
+
+
+def test_follow_camera_keeps_the_text_cue_inside_the_frame():
+    class NoText(VideoRecorder):
+        @staticmethod
+        def label_text(t, error, heading):
+            return ""
+
+    sc = load_scenario("lissajous")
+    options = VideoOptions(camera="follow", trail=False)  # 640 x 480
+    frames = {}
+    for cls in (VideoRecorder, NoText):
+        with cls(REPO / "unused.mp4", sc, options) as rec:
+            data = mujoco.MjData(rec.model)
+            mujoco.mj_forward(rec.model, data)
+            frames[cls] = rec.frame(data, 120.0).astype(int)
+    text = np.abs(frames[VideoRecorder] - frames[NoText]).sum(axis=-1) > 30
+    rows, cols = np.nonzero(text)
+    assert text.sum() > 500, "no text drawn"
+    full = len(VideoRecorder.label_text(120.0, 0.5, 0.05))
+    assert cols.min() > 2 and cols.max() < options.width - 3 and rows.min() > 2
+    assert cols.max() - cols.min() > 4 * full  # the whole line, several pixels per letter

@@ -140,3 +140,22 @@ def test_bad_set_override_names_set_and_the_key(cli, setting, key, reason):
 def test_unknown_builtin_or_missing_file_is_a_clear_error(cli):
     code, _, err = cli("run", "--scenario", "no_such_scenario")
     assert code == 2 and "no such scenario file or built-in" in err and "lissajous" in err
+
+
+@pytest.mark.parametrize("setting, key, reason", [
+    ("noise.sigma=[1e300, 0.04, 0.004]", "noise.sigma", "at most the arena's size 6 m"),
+    ("noise.sigma=[0.04, 0.04, 7.0]", "noise.sigma", "2π rad in θ"),
+    ("cost.Q=1e300", "cost.Q", "weights must be <= 1e+06"),
+    ("cost.R=[[1e7, 0], [0, 1]]", "cost.R", "weights must be <= 1e+06"),
+    ("cost.q=1e9", "cost.q", "must be <= 1e+06"),
+])
+def test_magnitudes_without_meaning_are_refused(cli, setting, key, reason):
+    code, out, err = cli("run", "--set", setting)
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert f"--set: {key}" in err and reason in err
+
+
+def test_the_largest_allowed_magnitudes_load():
+    sc = load_scenario("lissajous", {"noise.sigma": [6.0, 6.0, 2 * math.pi], "cost.Q": 1e6,
+                                     "cost.q": 1e6, "cost.R": 1e6})
+    assert sc.noise.sigma == (6.0, 6.0, 2 * math.pi) and sc.cost.Q_matrix[0, 0] == 1e6

@@ -249,3 +249,39 @@ def test_ray_imported_before_the_sweep_is_refused_rather_than_exposed(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and err.count("\n") == 1 and "loopback" in err, err
     assert not seen, f"Ray was started: {seen}"
+
+
+def test_runs_jsonl_drops_only_a_torn_last_line(tmp_path):
+    path = tmp_path / "runs.jsonl"
+    good = '{"task_id": "a", "seed": 0}\n{"task_id": "b", "seed": 1}\n'
+    path.write_text(good + '{"task_id": "c", "se')  # a writer killed mid-line
+    assert [r["task_id"] for r in read_rows(path)] == ["a", "b"]
+    path.write_text(good + '{"task_id": "c", "seed": 2}')  # complete, just no newline
+    assert [r["task_id"] for r in read_rows(path)] == ["a", "b", "c"]
+    path.write_text('{"task_id": "a"}\nnot json\n{"task_id": "b"}\n')
+    with pytest.raises(UserError, match=r"runs.jsonl: line 2: not a JSON row"):
+        read_rows(path)
+    path.write_text('{"task_id": "a"}\n[1, 2]\n')
+    with pytest.raises(UserError, match=r"line 2: not a run row"):
+        read_rows(path)
+
+
+def test_resume_of_a_damaged_sweep_is_one_line_and_says_what_it_skipped(cli, tmp_path):
+    args = ["sweep", "--seeds", "0-2", "--set", "time.duration=5", "--out", tmp_path / "s",
+            "--quiet"]
+    assert cli(*args)[0] == 0
+    code, _, err = cli(*args[:-1], "--resume")
+    assert code == 0 and "skipping 3 of 3 runs already recorded, 0 to run" in err
+    jsonl = tmp_path / "s" / "runs.jsonl"
+    lines = jsonl.read_text().splitlines(keepends=True)
+    jsonl.write_text(lines[0] + "{garbage\n" + "".join(lines[1:]))
+    code, _, err = cli(*args, "--resume")
+    assert code == 2 and err.count("\n") == 1 and "runs.jsonl: line 2" in err
+
+
+def test_report_legend_names_each_other_key_with_its_value():
+    from tracking.sweep.report import legend_label
+
+    assert legend_label("cec / kinematic", ["cost.R", "cost.q"], [1, 10]) == \
+        "cec / kinematic (cost.R = 1, cost.q = 10)"
+    assert legend_label("cec / kinematic", [], []) == "cec / kinematic"
