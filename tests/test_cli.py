@@ -152,9 +152,11 @@ def test_options_of_a_component_not_in_use_are_a_one_line_warning(cli):
     assert code == 0
     lines = err.strip().splitlines()
     assert len(lines) == 2
-    assert "warning" in lines[0] and "cec.horizon" in lines[0] and "--controller baseline" in lines[0]
+    assert "warning" in lines[0] and "cec.horizon" in lines[0]
+    assert "--controller baseline" in lines[0]
     assert "video.fps" in lines[1] and "no --video" in lines[1]
-    code, _, err = cli("run", "--set", "time.duration=5", "--set", "baseline.k_v=0.5", "--quiet")
+    code, _, err = cli("run", "--set", "time.duration=5", "--set", "baseline.k_v=0.5",
+                       "--quiet")
     assert code == 0 and err == ""
 
 
