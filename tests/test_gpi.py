@@ -393,3 +393,111 @@ def test_a_policy_for_another_plant_gives_the_exact_command_that_fits(tmp_path, 
     assert "gpi.online=policy" not in words  # online options do not define the problem
     assert cli(*words[1:])[0] == 0  # the command given, as given
     assert cli(*run_args)[0] == 0
+
+
+def _hat_corners(nodes, z):
+    """Linear interpolation of points ``z`` on ``nodes``: the lower node index and the
+    weight of the upper one; ``inside`` is False beyond the first or last node."""
+    inside = (z >= nodes[0]) & (z <= nodes[-1])
+    i = np.clip(np.searchsorted(nodes, z, side="right") - 1, 0, len(nodes) - 2)
+    return i, (z - nodes[i]) / (nodes[i + 1] - nodes[i]), inside
+
+
+def _periodic_hat_corners(nodes, z):
+    """The same on the periodic heading axis [-π, π): the upper node wraps to 0."""
+    ext = np.append(nodes, nodes[0] + 2 * math.pi)
+    zw = (z - nodes[0]) % (2 * math.pi) + nodes[0]
+    i = np.clip(np.searchsorted(ext, zw, side="right") - 1, 0, len(nodes) - 1)
+    return i, (zw - ext[i]) / (ext[i + 1] - ext[i])
+
+
+def _monte_carlo_next(problem, t, i, j, k, control, samples=100_000, seed=0):
+    """Sampled next-state distribution of state (t, i, j, k) under ``control``: the
+    noise-free ``error_step`` plus Gaussian noise, interpolated onto the grid by the
+    functions above. Returns (joint weights (nx, ny, nθ), probability of leaving)."""
+    from tracking.model import error_step
+
+    g, sc = problem.grid, problem.scenario
+    refs = sc.reference.sample(np.arange(g.period + 1))
+    e = np.array([g.x[i], g.y[j], g.theta[k]])
+    mean = error_step(e, control, refs[t], refs[t + 1], sc.dt)
+    rng = np.random.default_rng(seed)
+    z = mean + rng.standard_normal((samples, 3)) * np.asarray(sc.noise.sigma)
+    ix, fx, in_x = _hat_corners(g.x, z[:, 0])
+    iy, fy, in_y = _hat_corners(g.y, z[:, 1])
+    ith, fth = _periodic_hat_corners(g.theta, z[:, 2])
+    inside = in_x & in_y
+    joint = np.zeros(g.shape[1:])
+    for dx, wx in ((0, 1 - fx), (1, fx)):
+        for dy, wy in ((0, 1 - fy), (1, fy)):
+            for dth, wth in ((0, 1 - fth), (1, fth)):
+                np.add.at(joint, (ix[inside] + dx, iy[inside] + dy,
+                                  (ith[inside] + dth) % len(g.theta)),
+                          (wx * wy * wth)[inside])
+    return joint / samples, 1.0 - float(np.mean(inside))
+
+
+@pytest.fixture(scope="module")
+def spread():
+    """A circle lapped in 8 steps on a small grid that keeps most of the next-state mass,
+    with noise spreading it over several nodes per axis."""
+    scenario = load_scenario("circle", {
+        "reference.radius": 0.5, "reference.center": [0.0, 0.0], "robot.start": [0.5, 0, 1.6],
+        "reference.speed": 2 * math.pi * 0.5 / 4.0, "noise.sigma": [0.15, 0.12, 0.3]})
+    assert scenario.reference.period_steps == 8
+    return Problem(scenario, GPIOptions(n_xy=9, xy_half_width=1.0, xy_center_spacing=0.2,
+                                        n_theta=8, theta_center_spacing=0.6, n_v=3, n_w=3,
+                                        cache=False))
+
+
+def test_transition_rows_match_monte_carlo_samples_of_the_model(spread):
+    tiny = spread
+    policy = random_policy(tiny, seed=5)
+    P, _ = tiny.transition_matrix(policy)
+    g = tiny.grid
+    T, nx, ny, nth = g.shape
+    S = nx * ny * nth
+    controls = tiny.controls.reshape(-1, 2)
+    rng = np.random.default_rng(2)
+    checked = 0
+    for t, i, j, k in zip(rng.integers(0, T, 12), rng.integers(2, nx - 2, 12),
+                          rng.integers(2, ny - 2, 12), rng.integers(0, nth, 12), strict=True):
+        row = P[t * S + (i * ny + j) * nth + k].toarray().ravel()
+        n = tiny.next_slice(int(t))
+        model_row = row[n * S:(n + 1) * S].reshape(nx, ny, nth)
+        a = policy[t, i, j, k]
+        joint, p_out = _monte_carlo_next(tiny, t, i, j, k, controls[a],
+                                         seed=int(t * 1000 + i * 100 + j * 10 + k))
+        # total variation distance to the sampled distribution (sampling error about 0.003)
+        tv = 0.5 * (np.abs(model_row - joint).sum() + abs(row[-1] - p_out))
+        assert tv < 0.01
+        assert np.abs(np.delete(row, np.r_[n * S:(n + 1) * S, len(row) - 1])).max() == 0.0
+        # the check can tell: the next control's distribution is far from this row
+        other, _ = _monte_carlo_next(tiny, t, i, j, k, controls[(a + 1) % len(controls)])
+        checked += joint.sum() > 0.5 and 0.5 * np.abs(model_row - other).sum() > 0.1
+    assert checked >= 8
+
+
+def test_q_values_match_monte_carlo_expected_cost(spread):
+    from tracking.model import control_cost, terminal_cost
+
+    tiny = spread
+    g, sc = tiny.grid, tiny.scenario
+    rng = np.random.default_rng(4)
+    V = rng.uniform(0.0, 50.0, g.shape)
+    refs = sc.reference.sample(np.arange(g.period + 1))
+    for t, i, j, k in [(0, 4, 4, 4), (3, 3, 5, 0), (7, 5, 2, 6)]:
+        n = tiny.next_slice(t)
+        vfar = float(tiny.far_value[t + 1])
+        Q = tiny.q_values(t, k, tiny.blend(t, V[n]), vfar)  # (nx, ny, nv, nw)
+        e = np.array([g.x[i], g.y[j], g.theta[k]])
+        clearance = sc.arena.clearance(e[:2] + refs[t, :2], sc.robot.radius)
+        penalty = tiny.options.collision_penalty * float(clearance < 0)
+        for a in range(len(g.v)):
+            for b in range(len(g.w)):
+                u = np.array([g.v[a], g.w[b]])
+                joint, p_out = _monte_carlo_next(tiny, t, i, j, k, u, seed=a * 10 + b)
+                expected = (float(terminal_cost(e, sc.cost.Q_matrix, sc.cost.q)) + penalty
+                            + float(control_cost(u, sc.cost.R_matrix))
+                            + sc.cost.gamma * (np.sum(joint * V[n]) + p_out * vfar))
+                assert Q[i, j, a, b] == pytest.approx(expected, rel=0.01, abs=0.3)

@@ -81,3 +81,49 @@ def test_mapper_drives_the_model_actuators(model, wheels):
     data = mujoco.MjData(model)
     data.ctrl[:] = wheels.command(0.5, 0.2)
     assert np.all(np.abs(data.ctrl) < model.actuator_ctrlrange[:, 1])
+
+
+def _steady_twist(model, command, seconds=3.0):
+    """Hold ``command`` (wheel speeds) on the compiled model from rest in open space and
+    return the chassis's measured (forward speed, yaw rate), averaged over the last
+    second."""
+    from tracking.world import BASE_JOINT
+
+    data = mujoco.MjData(model)
+    data.ctrl[:] = command
+    dof = int(model.jnt_dofadr[model.joint(BASE_JOINT).id])
+    base = model.body("base").id
+    steps = int(round(seconds / model.opt.timestep))
+    tail = int(round(1.0 / model.opt.timestep))
+    samples = []
+    for n in range(steps):
+        mujoco.mj_step(model, data)
+        if n >= steps - tail:
+            rot = data.xmat[base].reshape(3, 3)
+            forward = float(rot[:, 0] @ data.qvel[dof:dof + 3])  # world velocity, heading x
+            yaw = float((rot @ data.qvel[dof + 3:dof + 6])[2])  # body-frame ω to world z
+            samples.append((forward, yaw))
+    return np.mean(samples, axis=0)
+
+
+@pytest.mark.parametrize("v, w", [(0.5, 0.0), (0.4, 0.6), (0.3, -0.8), (0.8, 0.3)])
+def test_stepping_the_model_with_the_mapped_command_gives_the_twist(v, w):
+    # open space, so the robot drives its arc without touching anything
+    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": [],
+                                     "arena.bounds": [-20.0, 20.0, -20.0, 20.0]})
+    model = build_model(sc)
+    wheels = WheelGeometry.from_model(model)
+    forward, yaw = _steady_twist(model, wheels.command(v, w))
+    assert forward == pytest.approx(v, abs=0.02)
+    assert yaw == pytest.approx(w, abs=0.03)
+
+
+def test_a_saturated_command_drives_the_commanded_curvature():
+    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": [],
+                                     "arena.bounds": [-30.0, 30.0, -30.0, 30.0]})
+    model = build_model(sc)
+    wheels = WheelGeometry.from_model(model)
+    v, w = 3.0, 2.0  # beyond the wheels' speed limits
+    forward, yaw = _steady_twist(model, wheels.command(v, w))
+    assert forward < v  # slowed down ...
+    assert yaw / forward == pytest.approx(w / v, rel=0.05)  # ... along the same arc
