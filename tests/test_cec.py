@@ -280,5 +280,5 @@ def test_horizon_is_bounded_with_a_clear_error(cli):
 
     code, _, err = cli("run", "--controller", "cec", "--set", "cec.horizon=100")
     assert code == 2 and err.count("\n") == 1
-    assert f"cec.horizon: must be in 1..{MAX_HORIZON} steps" in err and "got 100" in err
+    assert f"cec.horizon: must be <= {MAX_HORIZON} steps" in err and "got 100" in err
     assert CecOptions(horizon=MAX_HORIZON).horizon == MAX_HORIZON

@@ -110,15 +110,9 @@ def test_readme_block_runs(block: Block, tmp_path):
     proc = run_block(block, tmp_path)
     assert proc.returncode == 0, f"{block.id} failed:\n{proc.stdout}\n{proc.stderr}"
     assert "Traceback" not in proc.stderr
-
-
-def test_the_main_sweep_example_sweeps_settings_its_controller_uses(tmp_path):
-    block = next(b for b in BLOCKS if "tracking sweep --grid cost.gamma" in b.code)
-    proc = run_block(block, tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert "not used by this run" not in proc.stderr
-    out = re.search(r"--out (\S+)", block.code).group(1)
-    agg = json.loads((tmp_path / out / "aggregate.json").read_text())
-    errors = [a["metrics"]["tracking_error"]["mean"] for a in agg]
-    assert len(errors) == 9 and len(set(errors)) == 9  # every configuration differs
-    assert (tmp_path / out / "report" / "report.md").exists()
+    assert "not used by this run" not in proc.stderr, proc.stderr
+    for out in re.findall(r"tracking sweep .*?--out (\S+)", block.code, re.S):
+        # a sweep in the README sweeps something its runs use: every setting differs
+        agg = json.loads((tmp_path / out / "aggregate.json").read_text())
+        errors = [a["metrics"]["tracking_error"]["mean"] for a in agg]
+        assert len(errors) > 1 and len(set(errors)) == len(errors), (out, errors)

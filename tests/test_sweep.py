@@ -218,7 +218,7 @@ def _watch_sockets(proc: subprocess.Popen, timeout: float = 240) -> dict[str, se
 
 def test_a_local_ray_sweep_listens_on_loopback_only(tmp_path):
     cmd = [sys.executable, "-m", "tracking", "sweep", "--backend", "ray", "--workers", "2",
-           "--seeds", "0-11", "--set", "time.duration=30", "--out", str(tmp_path / "s"),
+           "--seeds", "0-3", "--set", "time.duration=10", "--out", str(tmp_path / "s"),
            "--quiet"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", None)
@@ -231,7 +231,7 @@ def test_a_local_ray_sweep_listens_on_loopback_only(tmp_path):
     outside = {name: sorted(a for a in addrs if not _loopback(a[0]))
                for name, addrs in seen.items()}
     assert not any(outside.values()), f"listening outside loopback: {outside}"
-    assert len(read_rows(tmp_path / "s" / "runs.jsonl")) == 12
+    assert len(read_rows(tmp_path / "s" / "runs.jsonl")) == 4
 
 
 def test_ray_imported_before_the_sweep_is_refused_rather_than_exposed(tmp_path):

@@ -79,8 +79,10 @@ class CecOptions:
     rescue: bool = True  # IPOPT from a cold start: first step and last retry of a failed one
 
     def __post_init__(self):
-        if not 1 <= self.horizon <= MAX_HORIZON:
-            raise OptionError("horizon", f"must be in 1..{MAX_HORIZON} steps (the NLP and its "
+        if self.horizon < 1:
+            raise OptionError("horizon", f"must be >= 1, got {self.horizon}")
+        if self.horizon > MAX_HORIZON:
+            raise OptionError("horizon", f"must be <= {MAX_HORIZON} steps (the NLP and its "
                               f"time per step grow with it), got {self.horizon}")
         if not np.isfinite(self.margin) or self.margin < 0:
             raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
