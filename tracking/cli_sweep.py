@@ -38,7 +38,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="parallel runs (default: the machine's cores)")
     p.add_argument("--address", default=None,
-                   help="with --backend ray: the cluster's address (default: start a local one)")
+                   help="with --backend ray: the cluster's address (default: start a local "
+                   "one on 127.0.0.1). Ray has no authentication by default: anyone who "
+                   "reaches a cluster's ports can run code on it")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="a progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true",

@@ -151,8 +151,11 @@ def atomic_output(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[
     leaving ``path`` as it was; a stream is written directly."""
     if str(path) == STDOUT:
         stream = sys.stdout.buffer if "b" in mode else sys.stdout
-        yield stream
-        stream.flush()
+        try:
+            yield stream
+            stream.flush()
+        except OSError as exc:  # a closed pipe, a full disk
+            raise OutputError(f"standard output: cannot write: {exc.strerror or exc}") from None
         return
     if in_place(path):
         try:
