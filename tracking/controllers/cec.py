@@ -50,6 +50,8 @@ RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_i
 # Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
 # not a 0.5 s stall (seen at 1000, the qrqp default).
 QP_MAX_ITER = 100
+ESCAPE_SPEED = 0.02  # [m/s]: a first move no faster than this stands still
+ESCAPE_AFTER = 2  # steps parked inside the margin before the escape guesses are tried
 # Solver statuses after which an iterate is usable if it is feasible (an early stop).
 _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
                 "Solved_To_Acceptable_Level"}
@@ -76,6 +78,9 @@ class CecOptions:
     # Points inside each step's swept path kept clear of obstacles; -1: 1 on a plant that
     # moves continuously (MuJoCo), 0 on the report's plant, judged at the samples.
     path_points: int = -1
+    # Parked inside the margin (plans that stand still there for ESCAPE_AFTER steps):
+    # solve again from turn-away-then-drive guesses and keep the cheapest solution.
+    escape: bool = True
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -178,6 +183,7 @@ class CecProblem:
         self._lbg, self._ubg = ca.DM(self.lbg), ca.DM(self.ubg)
 
         self._nlp = nlp = {"x": w, "p": p, "f": f, "g": g}
+        self._objective = ca.Function("cec_f", [w, p], [f])
         self._rescue: ca.Function | None = None
         self.solver_name = options.solver
         if options.solver == "auto":
@@ -226,6 +232,10 @@ class CecProblem:
                            self._ubg, ca.DM(lam_x0), ca.DM(lam_g0)])
         return (out[0].full().ravel(), out[2].full().ravel(), out[3].full().ravel(),
                 out[4].full().ravel())
+
+    def objective(self, w: np.ndarray, p: np.ndarray) -> float:
+        """The NLP's cost at ``w`` for parameters ``p``."""
+        return float(self._objective(w, p))
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w``."""
@@ -286,6 +296,8 @@ class CecController(Controller):
         self.retries = 0
         self.rescues = 0
         self.fallback_stops = 0
+        self.escapes = 0
+        self._parked_for = 0  # consecutive steps parked inside the margin
 
     def window(self, k: int) -> np.ndarray:
         """Reference poses r_k..r_{k+T} (T+1, 3), the first heading wrapped, the rest
@@ -320,13 +332,14 @@ class CecController(Controller):
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
-    def _cold(self, e0: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    def _cold(self, e0: np.ndarray, ref: np.ndarray, U: np.ndarray | None = None) -> np.ndarray:
         """A guess that needs no history: the robot standing still (v = 0, ω = 0, or the
         nearest allowed values) with the slacks that makes feasible. Unlike a guess on
         the reference (which runs 0.3 m inside C1), it starts the solver outside the
-        obstacles, away from plans that cut through them."""
+        obstacles, away from plans that cut through them. ``U`` (T, 2): other controls."""
         pb, sc = self.problem, self.scenario
-        U = np.tile(np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max), (pb.T, 1))
+        if U is None:
+            U = np.tile(np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max), (pb.T, 1))
         poses = [e0 + ref[0]]
         prev = self._u_prev
         for t in range(pb.T):
@@ -365,6 +378,10 @@ class CecController(Controller):
                                  rescue=True)
         if result is None:
             return self._fallback(ref, e0[2])
+        parked = self.options.escape and self._parked(result[0], state)
+        self._parked_for = self._parked_for + 1 if parked else 0
+        if self._parked_for >= ESCAPE_AFTER:
+            result = self._escape(result, e0, ref, state, p)
         w, lam_x, lam_g = result
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
@@ -375,6 +392,58 @@ class CecController(Controller):
         sc = self.scenario
         self._u_prev = np.clip(u, sc.robot.u_min, sc.robot.u_max)
         return self._u_prev.copy()
+
+    # ------------------------------------------------------------------ escape
+    def _parked(self, w: np.ndarray, state: np.ndarray) -> bool:
+        """True when the plan's first move stands still (v below ESCAPE_SPEED) with the robot
+        inside its margin: the standstill that noise walks into an obstacle, a local
+        minimum of the NLP (at v = 0 turning away moves nothing, so no gradient says to)."""
+        sc = self.scenario
+        U = self.problem.split(w)[0]
+        if U[0, 0] > ESCAPE_SPEED:
+            return False
+        pad = sc.robot.radius + self.options.margin
+        return bool(sc.arena.clearance(state[:2], pad) < 0.0)
+
+    def _escape_guesses(self, state: np.ndarray) -> list[np.ndarray]:
+        """Controls that turn in place towards the free side (both ways) for as many steps
+        as the turn needs, then drive at full speed."""
+        sc, T = self.scenario, self.problem.T
+        clear = sc.arena.clearances(state[:2], sc.robot.radius)
+        i = int(np.argmin(clear))
+        obstacles = sc.arena.obstacles
+        if i < len(obstacles):  # away from the nearest obstacle's centre
+            cx, cy, _ = obstacles[i]
+            away = np.arctan2(state[1] - cy, state[0] - cx)
+        else:  # the nearest wall: into the arena, normal to it
+            away = (np.pi, 0.0, -np.pi / 2, np.pi / 2)[i - len(obstacles)]
+        v_max, w_lo, w_hi = sc.robot.v_range[1], sc.robot.w_range[0], sc.robot.w_range[1]
+        guesses = []
+        for w in (w_hi, w_lo):
+            turn = wrap_angle(away - state[2])
+            need = turn if w > 0 else -turn
+            need = need % (2 * np.pi)
+            n = int(np.clip(np.ceil(need / (abs(w) * sc.dt) - 1e-9), 0, T - 1))
+            U = np.tile([0.0, 0.0], (T, 1))
+            U[:n] = [max(sc.robot.v_range[0], 0.0), w]
+            U[n:] = [v_max, 0.0]
+            guesses.append(np.clip(U, sc.robot.u_min, sc.robot.u_max))
+        return guesses
+
+    def _escape(self, result: tuple, e0: np.ndarray, ref: np.ndarray, state: np.ndarray,
+                p: np.ndarray) -> tuple:
+        """Solve again from escape guesses (:meth:`_escape_guesses`); keep the solution of
+        least cost (the parked one included)."""
+        pb = self.problem
+        best, best_f = result, pb.objective(result[0], p)
+        for U in self._escape_guesses(state):
+            cand = self._solve(self._cold(e0, ref, U), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+            if cand is not None:
+                f = pb.objective(cand[0], p)
+                if f < best_f - 1e-9:
+                    best, best_f = cand, f
+        self.escapes += int(best is not result)
+        return best
 
     def _solve(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False) -> tuple | None:
         """One solver call with its status checked: (w, lam_x, lam_g), or None when it
@@ -430,7 +499,7 @@ class CecController(Controller):
                                "max": int(its.max())},
                 "statuses": dict(self.statuses), "inexact_solves": self.inexact_solves,
                 "retries": self.retries, "rescues": self.rescues,
-                "fallback_stops": self.fallback_stops}
+                "fallback_stops": self.fallback_stops, "escapes": self.escapes}
 
 
 def _positions(pb: CecProblem, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:
