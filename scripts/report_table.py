@@ -1,7 +1,9 @@
 """Regenerate the README's reproduction of the source report's CEC parameter table.
 
-Noise off: each row once (horizon 10, no safety margin, IPOPT, as the report), with the
-report's printed "final error" beside our `seed_error`, and our `tracking_error`.
+Every row is the built-in `report` scenario (the report's cost and problem) with the
+row's γ, q, Q and R. Noise off: each row once (horizon 10, no safety margin, IPOPT, as the
+report), with the report's printed "final error" beside our `seed_error`, and our
+`tracking_error`.
 Noise on: the same rows over 20 seeds (mean ± 95 % CI), judged by both figures.
 
     python scripts/report_table.py [--seeds 0-19] [--workers 2] [--out runs/report_table]
@@ -36,7 +38,8 @@ REPORT_CEC = (("cec.horizon", 10), ("cec.margin", 0.0), ("cec.solver", "ipopt"))
 def spec_for(row, seeds, noise):
     gamma, q, Q, R = row[:4]
     fixed = (("cost.gamma", gamma), ("cost.q", q), ("cost.Q", Q), ("cost.R", R), *REPORT_CEC)
-    return SweepSpec(controllers=("cec",), seeds=seeds, noise=noise, fixed=fixed)
+    return SweepSpec(scenario="report", controllers=("cec",), seeds=seeds, noise=noise,
+                     fixed=fixed)
 
 
 def main() -> None:

@@ -67,8 +67,8 @@ def settle(scenario, controller, steps: int):
 @pytest.mark.parametrize("gamma,q,Q,R,printed", REPORT_TABLE,
                          ids=[f"g{g}-q{q:g}-Q{Q:g}-R{R:g}" for g, q, Q, R, _ in REPORT_TABLE])
 def test_report_table_row_reproduced_within_two_percent(gamma, q, Q, R, printed):
-    sc = load_scenario("lissajous", {"cost.gamma": gamma, "cost.q": q, "cost.Q": Q,
-                                     "cost.R": R})
+    sc = load_scenario("report", {"cost.gamma": gamma, "cost.q": q, "cost.Q": Q,
+                                  "cost.R": R})
     result, controller = run_cec(sc, noise=False, horizon=10, margin=0.0, solver="ipopt",
                                  max_iter=3000)
     assert controller.solver_failures == 0

@@ -76,6 +76,26 @@ def test_heading_cost_is_periodic_and_largest_facing_backwards():
     np.testing.assert_allclose(c, [0.0, 0.0, 4.0, 4.0], atol=1e-12)
 
 
+def test_wrapped_heading_form_is_quadratic_near_zero_and_the_report_form_quartic():
+    th = np.array([1e-2, 2e-2, math.pi])
+    e = np.column_stack([np.zeros(3), np.zeros(3), th])
+    wrapped, report = heading_cost(e, 1.0, "wrapped"), heading_cost(e, 1.0, "report")
+    np.testing.assert_allclose(wrapped, [1e-4 / 2, 4e-4 / 2, 2.0], rtol=1e-4)
+    np.testing.assert_allclose(report, [1e-8 / 4, 16e-8 / 4, 4.0], rtol=1e-3)
+    Q, R = np.eye(2), np.eye(2)
+    ev, u = np.array([0.1, 0.2, 0.4]), np.array([0.5, 0.1])
+    assert math.isclose(stage_cost(ev, u, Q, 3.0, R, "wrapped"),
+                        0.05 + 3.0 * (1 - math.cos(0.4)) + 0.26, rel_tol=1e-13)
+
+
+def test_casadi_and_numpy_agree_on_the_wrapped_heading_form():
+    e = ca.SX.sym("e", 3)
+    fn = ca.Function("h", [e], [terminal_cost(e, np.eye(2), 5.0, "wrapped")])
+    ev = np.array([0.3, -0.2, 2.5])
+    assert math.isclose(float(fn(ev)), terminal_cost(ev, np.eye(2), 5.0, "wrapped"),
+                        rel_tol=1e-13)
+
+
 def test_wrap_angle_maps_to_minus_pi_to_pi():
     a = np.array([0.0, math.pi, -math.pi, 3 * math.pi, 7.0, -7.0])
     w = wrap_angle(a)

@@ -57,6 +57,26 @@ def test_fingerprint_changes_with_the_problem_but_not_the_name(write_scenario):
     assert load_scenario("lissajous", {"cost.q": 11}).fingerprint() != base.fingerprint()
 
 
+def test_heading_form_is_part_of_the_fingerprint():
+    base = load_scenario("lissajous")
+    assert base.cost.heading == "report"
+    wrapped = load_scenario("lissajous", {"cost.heading": "wrapped"})
+    assert wrapped.cost.heading == "wrapped"
+    assert wrapped.fingerprint() != base.fingerprint()
+    assert load_scenario("lissajous", {"cost.heading": "report"}).fingerprint() == \
+        base.fingerprint()
+
+
+def test_builtin_report_scenario_holds_the_reports_cost_on_the_default_problem():
+    sc, default = load_scenario("report"), load_scenario("lissajous")
+    np.testing.assert_array_equal(sc.cost.Q_matrix, 10 * np.eye(2))
+    np.testing.assert_array_equal(sc.cost.R_matrix, np.eye(2))
+    assert (sc.cost.q, sc.cost.gamma, sc.cost.heading) == (10.0, 0.9, "report")
+    mine, theirs = sc.to_dict(), default.to_dict()
+    for table in ("time", "robot", "noise", "reference", "arena"):
+        assert mine[table] == theirs[table], table
+
+
 def test_csv_fingerprint_follows_the_data_not_the_path(write_scenario, tmp_path):
     a = write_scenario('[reference]\nkind = "csv"\npath = "a.csv"\n', csv="t,x,y\n0,0,0\n1,1,0\n",
                        csv_name="a.csv")
@@ -87,6 +107,8 @@ BAD = [
     ("[cost]\nq = 0", None, "cost.q", "> 0"),
     ("[cost]\ngamma = 1.5", None, "cost.gamma", "(0, 1]"),
     ("[cost]\ngamma = 0.0", None, "cost.gamma", "(0, 1]"),
+    ('[cost]\nheading = "quartic"', None, "cost.heading", "must be one of report, wrapped"),
+    ("[cost]\nheading = 2", None, "cost.heading", "must be a str"),
     ("[robot]\nstart = [4.0, 0.0, 0.0]", None, "robot.start", "outside the arena"),
     ("[robot]\nstart = [-2.1, -2.0, 0.0]", None, "robot.start", "inside obstacle 1"),
     ("[robot]\nstart = [1.0, 1.3, 0.0]\nradius = 0.25", None, "robot.start",
@@ -128,6 +150,7 @@ def test_bad_scenario_is_one_clear_error(write_scenario, tmp_path, cli, text, cs
 @pytest.mark.parametrize("setting, key, reason", [
     ("cost.q=-1", "cost.q", "> 0"),
     ("cost.gamma=2", "cost.gamma", "(0, 1]"),
+    ("cost.heading=cosine", "cost.heading", "must be one of"),
     ("time.dtt=1", "time.dtt", "unknown key"),
     ("robot.start=[9,9,0]", "robot.start", "outside the arena"),
 ])

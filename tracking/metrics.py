@@ -33,7 +33,7 @@ def discounted_cost(scenario: Scenario, states, refs, controls) -> float:
     c = scenario.cost
     K = len(controls)
     e = error_state(states[:K], refs[:K])
-    stage = stage_cost(e, controls, c.Q_matrix, c.q, c.R_matrix)
+    stage = stage_cost(e, controls, c.Q_matrix, c.q, c.R_matrix, c.heading)
     return float(np.sum(c.gamma ** np.arange(K) * stage))
 
 

@@ -88,11 +88,23 @@ def position_cost(e: Any, Q: Any):
     return Q[0, 0] * ex * ex + (Q[0, 1] + Q[1, 0]) * ex * ey + Q[1, 1] * ey * ey
 
 
-def heading_cost(e: Any, q: float):
-    """q·(1 - cos θ̃)²: zero at θ̃ = 0, invariant to 2π, largest facing backwards."""
+# The heading term's forms (``cost.heading``), as functions of c = cos θ̃: each is zero at
+# θ̃ = 0, invariant to 2π and largest facing backwards.
+#   report   (1 − cos θ̃)²: the report's, quartic near zero (θ̃⁴/4), so small errors are
+#            nearly free;
+#   wrapped  1 − cos θ̃: quadratic in the wrapped heading error near zero (θ̃²/2).
+HEADING_FORMS = {
+    "report": lambda c: (1.0 - c) ** 2,
+    "wrapped": lambda c: 1.0 - c,
+}
+DEFAULT_HEADING = "report"
+
+
+def heading_cost(e: Any, q: float, heading: str = DEFAULT_HEADING):
+    """q·h(θ̃), the heading term in the form ``heading`` (a key of :data:`HEADING_FORMS`)."""
     th = _split(e, 3)[2]
     m = _lib(th)
-    return q * (1.0 - m.cos(th)) ** 2
+    return q * HEADING_FORMS[heading](m.cos(th))
 
 
 def control_cost(u: Any, R: Any):
@@ -100,11 +112,11 @@ def control_cost(u: Any, R: Any):
     return position_cost(u, R)
 
 
-def terminal_cost(e: Any, Q: Any, q: float):
-    """The report's terminal cost: p̃ᵀQp̃ + q(1 - cos θ̃)²."""
-    return position_cost(e, Q) + heading_cost(e, q)
+def terminal_cost(e: Any, Q: Any, q: float, heading: str = DEFAULT_HEADING):
+    """The terminal cost p̃ᵀQp̃ + q·h(θ̃) (the report's with ``heading="report"``)."""
+    return position_cost(e, Q) + heading_cost(e, q, heading)
 
 
-def stage_cost(e: Any, u: Any, Q: Any, q: float, R: Any):
-    """The report's stage cost: p̃ᵀQp̃ + q(1 - cos θ̃)² + uᵀRu."""
-    return terminal_cost(e, Q, q) + control_cost(u, R)
+def stage_cost(e: Any, u: Any, Q: Any, q: float, R: Any, heading: str = DEFAULT_HEADING):
+    """The stage cost p̃ᵀQp̃ + q·h(θ̃) + uᵀRu (the report's with ``heading="report"``)."""
+    return terminal_cost(e, Q, q, heading) + control_cost(u, R)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from tracking.errors import ScenarioError
+from tracking.model import DEFAULT_HEADING, HEADING_FORMS
 from tracking.reference import KINDS, CsvReference, Reference
 
 BUILTIN_DIR = Path(__file__).parent / "scenarios"
@@ -79,6 +80,7 @@ class CostConfig:
     q: float = 10.0
     R: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
     gamma: float = 0.9
+    heading: str = DEFAULT_HEADING  # the heading term's form: a key of model.HEADING_FORMS
 
     @property
     def Q_matrix(self) -> np.ndarray:
@@ -235,7 +237,11 @@ def scenario_from_dict(
         q=r.number("cost", "q", 10.0, positive=True),
         R=r.spd_matrix("cost", "R", 1.0),
         gamma=r.number("cost", "gamma", 0.9),
+        heading=r.get("cost", "heading", DEFAULT_HEADING, str),
     )
+    if cost.heading not in HEADING_FORMS:
+        r.fail("cost", "heading", f"must be one of {', '.join(HEADING_FORMS)}, "
+               f"got {cost.heading!r}")
     if not 0.0 < cost.gamma <= 1.0:
         r.fail("cost", "gamma", f"must be in (0, 1], got {cost.gamma}")
 

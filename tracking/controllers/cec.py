@@ -120,9 +120,9 @@ class CecProblem:
         errs = [e0] + [E[:, t] for t in range(T)]
 
         Q, R = c.Q_matrix, c.R_matrix
-        f = terminal_cost(errs[T], Q, c.q)
+        f = terminal_cost(errs[T], Q, c.q, c.heading)
         for t in range(T):
-            f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R)
+            f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R, c.heading)
         if S:
             f += options.slack_penalty * ca.sum1(s)
 

@@ -54,7 +54,8 @@ class NaiveCecController(Controller):
         for t in range(T):
             r_t, r_n = ca.DM(ref[t]), ca.DM(ref[t + 1])
             opti.subject_to(E[:, t + 1] == error_step(E[:, t], U[:, t], r_t, r_n, sc.dt))
-            cost += c.gamma**t * stage_cost(E[:, t], U[:, t], c.Q_matrix, c.q, c.R_matrix)
+            cost += c.gamma**t * stage_cost(E[:, t], U[:, t], c.Q_matrix, c.q, c.R_matrix,
+                                          c.heading)
             opti.subject_to(opti.bounded(sc.robot.u_min[0], U[0, t], sc.robot.u_max[0]))
             opti.subject_to(opti.bounded(sc.robot.u_min[1], U[1, t], sc.robot.u_max[1]))
             x = E[0, t] + ref[t, 0]  # the report constrains the positions at t = 0..T-1
@@ -63,7 +64,7 @@ class NaiveCecController(Controller):
             opti.subject_to(opti.bounded(ymin, y, ymax))
             for cx, cy, r in sc.arena.obstacles:
                 opti.subject_to((x - cx) ** 2 + (y - cy) ** 2 > (r + sc.robot.radius) ** 2)
-        cost += terminal_cost(E[:, T], c.Q_matrix, c.q)
+        cost += terminal_cost(E[:, T], c.Q_matrix, c.q, c.heading)
         opti.minimize(cost)
         opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
         try:

@@ -129,7 +129,7 @@ class Problem:
         # Stage costs: state part (tracking cost + collision penalty) and control part.
         E = np.stack(np.meshgrid(g.x, g.y, g.theta, indexing="ij"), axis=-1)  # (nx,ny,nθ,3)
         c = scenario.cost
-        self.tracking_cost = terminal_cost(E, c.Q_matrix, c.q)  # (nx, ny, nθ)
+        self.tracking_cost = terminal_cost(E, c.Q_matrix, c.q, c.heading)  # (nx, ny, nθ)
         self.penalty = self._penalty(refs[:T])  # (T, nx, ny)
         self.state_cost = self.tracking_cost[None] + self.penalty[..., None]  # (T,nx,ny,nθ)
         U = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), axis=-1)  # (nv, nw, 2)
