@@ -18,6 +18,7 @@ COMMANDS: list[str] = [
     "tracking.cli_run",
     "tracking.cli_sweep",
     "tracking.cli_gpi",
+    "tracking.cli_tune",
     "tracking.bench",
 ]
 
