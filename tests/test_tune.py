@@ -130,17 +130,16 @@ def collide_spec(seeds=(0,)) -> TuneSpec:
                     seeds=seeds, noise=False, fixed=(("time.duration", 32.0),))
 
 
-def enqueued_study(tmp_path, spec, order, pruner_startup):
-    optuna_, study, _ = open_study(tmp_path, None, "tune", spec, resume=False,
-                                   pruner_startup=pruner_startup)
+def enqueued_study(tmp_path, spec, order, prune_p):
+    _, study, _ = open_study(tmp_path, None, "tune", spec, resume=False, prune_p=prune_p)
     for params in order:
         study.enqueue_trial(params)
-    return run_study(spec, tmp_path, len(order), workers=1, resume=True,
-                     pruner_startup=pruner_startup, progress=False)
+    return run_study(spec, tmp_path, len(order), workers=1, resume=True, prune_p=prune_p,
+                     progress=False)
 
 
 def test_colliding_setting_never_ranks_first_though_it_tracks_closer(tmp_path):
-    study = enqueued_study(tmp_path, collide_spec(), [COLLIDE, SAFE], pruner_startup=10)
+    study = enqueued_study(tmp_path, collide_spec(), [COLLIDE, SAFE], prune_p=0.0)
     colliding, safe = study.trials
     assert colliding.state == safe.state == TrialState.COMPLETE
     assert colliding.user_attrs["collisions"] > 0 and safe.user_attrs["collisions"] == 0
@@ -152,15 +151,20 @@ def test_colliding_setting_never_ranks_first_though_it_tracks_closer(tmp_path):
     assert colliding.value >= colliding.user_attrs["collision_penalty"]
 
 
-def test_pruner_stops_a_colliding_trial_after_its_first_seed(tmp_path):
-    study = enqueued_study(tmp_path, collide_spec(seeds=(0, 1)), [SAFE, COLLIDE],
-                           pruner_startup=1)
-    safe, colliding = study.trials
-    assert safe.state == TrialState.COMPLETE
-    assert colliding.state == TrialState.PRUNED
+def test_pruner_stops_a_worse_trial_on_its_first_seeds(tmp_path):
+    spec = TuneSpec("cec", parse_space(["cost.R=0.1:100:log"]), seeds=tuple(range(6)),
+                    fixed=(("time.duration", 32.0),))
+    study = enqueued_study(tmp_path, spec, [{"cost.R": 1.0}, {"cost.R": 100.0}],
+                           prune_p=0.1)
+    good, sluggish = study.trials
+    assert good.state == TrialState.COMPLETE and sluggish.state == TrialState.PRUNED
     rows = rows_by_trial(tmp_path)
-    assert len(rows[safe.number]) == 2 and len(rows[colliding.number]) == 1
-    assert list(colliding.intermediate_values) == [1]
+    assert len(rows[good.number]) == 6
+    assert 2 <= len(rows[sluggish.number]) < 6
+    # it was worse on every seed it ran
+    by_seed = {r["seed"]: r["tracking_error"] for r in rows[good.number]}
+    assert all(r["tracking_error"] > by_seed[r["seed"]] for r in rows[sluggish.number])
+    assert sorted(sluggish.intermediate_values) == list(range(len(rows[sluggish.number])))
 
 
 def test_one_collision_step_outweighs_any_collision_free_error():

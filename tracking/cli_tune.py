@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 RUN_ONLY = ("controller", "space", "trials", "out", "resume", "backend", "workers",
-            "address", "scenarios", "seeds", "set", "sim", "pruner_startup", "sampler_seed")
+            "address", "scenarios", "seeds", "set", "sim", "prune_p", "sampler_seed")
 
 
 def register(sub) -> None:
@@ -17,9 +17,10 @@ def register(sub) -> None:
         description="Search --space with Optuna's TPE sampler. Each trial runs every seed "
         "on every scenario through the sweep engine; its objective is the mean "
         "tracking_error plus a penalty per collision step larger than any collision-free "
-        "run's error, so a colliding setting never wins. Trials worse than the median on "
-        "their first seeds are pruned. The study lives in OUT/study.db (or --storage) and "
-        "continues with --resume after a stop, without repeating finished trials. "
+        "run's error, so a colliding setting never wins. A trial is pruned on its first "
+        "seeds when Optuna's Wilcoxon pruner finds it worse than the best trial. The study "
+        "lives in OUT/study.db (or --storage) and continues with --resume after a stop, "
+        "without repeating finished trials. "
         "`tracking tune --report OUT` shows the best trials, importances and figures.")
     p.add_argument("--controller", choices=sorted(CONTROLLERS),
                    help="the controller to tune (cec or gpi; any registered one works)")
@@ -51,8 +52,9 @@ def register(sub) -> None:
                    help="parallel runs (default: the machine's cores)")
     p.add_argument("--address", default=None,
                    help="with --backend ray: the cluster's address (default: start a local one)")
-    p.add_argument("--pruner-startup", type=int, default=5, metavar="N",
-                   help="trials finished before the pruner stops any (default: 5)")
+    p.add_argument("--prune-p", type=float, default=0.1, metavar="P",
+                   help="p-value below which the Wilcoxon pruner stops a trial that is "
+                   "worse than the best on the runs so far (default: 0.1; 0: no pruning)")
     p.add_argument("--sampler-seed", type=int, default=0, metavar="N",
                    help="seed of the TPE sampler (default: 0)")
     p.add_argument("--report", metavar="DIR",
@@ -85,7 +87,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def _default(key: str):
     return {"sim": "kinematic", "backend": "local", "scenarios": "lissajous", "seeds": "0-4",
-            "pruner_startup": 5, "sampler_seed": 0}.get(key)
+            "prune_p": 0.1, "sampler_seed": 0}.get(key)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -98,8 +100,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise UserError(f"--workers {args.workers}: must be >= 1")
-    if args.pruner_startup < 0:
-        raise UserError(f"--pruner-startup {args.pruner_startup}: must be >= 0")
+    if not 0.0 <= args.prune_p < 1.0:
+        raise UserError(f"--prune-p {args.prune_p}: must be in [0, 1)")
     space = parse_space(args.space)
     parse_sets(args.set)
     fixed = tuple((key.strip(), parse_value(text.strip()))
@@ -113,7 +115,7 @@ def _run(args: argparse.Namespace) -> int:
     study = run_study(spec, args.out, args.trials, storage=args.storage,
                       study_name=args.study, backend=args.backend, workers=args.workers,
                       address=args.address, resume=args.resume,
-                      pruner_startup=args.pruner_startup, progress=not args.quiet)
+                      prune_p=args.prune_p, progress=not args.quiet)
     if not args.quiet:
         best = best_trials(study, 1)
         if best:

@@ -11,6 +11,7 @@ BENCHES: list[str] = [
     "tracking.bench.mujoco",
     "tracking.bench.suite",
     "tracking.bench.sweep",
+    "tracking.bench.tune",
 ]
 
 

@@ -1,5 +1,5 @@
-"""A tuning study: Optuna (TPE sampler, median pruner) over ``--set`` keys, every trial a
-small sweep (seeds × scenarios) run by the sweep engine.
+"""A tuning study: Optuna (TPE sampler, Wilcoxon pruner) over ``--set`` keys, every trial
+a small sweep (seeds × scenarios) run by the sweep engine.
 
 The objective is the mean ``tracking_error`` over the trial's runs plus
 ``collision_penalty`` per collision step (summed over the runs). The penalty is twice an
@@ -9,8 +9,11 @@ most the farthest arena corner from the reference plus π), so a setting with on
 collision step scores worse than every collision-free one. A failed run counts as a run
 at the penalty with one collision step.
 
-Seeds run in chunks; after each chunk the objective so far is reported to the pruner,
-which stops a trial worse than the median of earlier trials at that point.
+Pruning: each (seed, scenario) run is an instance with a fixed id, reported to the
+pruner as its own step (``tracking_error`` plus the penalty for its collisions). Seeds
+run in chunks that keep the workers busy; after each chunk Optuna's ``WilcoxonPruner``
+stops the trial when a signed-rank test on the instances run so far says, at
+``prune_p``, that it is worse than the best trial: bad trials end on their first seeds.
 
 The study lives in Optuna's storage (``OUT/study.db``, SQLite, unless a storage URL is
 given): finished trials are never run again. A trial left running by a killed process
@@ -25,6 +28,7 @@ import json
 import math
 import os
 import socket
+import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -42,6 +46,7 @@ STORAGE_FILE = "study.db"
 RUNS_FILE = "runs.jsonl"
 LOCK_FILE = "tune.lock"
 SPEC_ATTR = "tracking_tune_spec"
+PRUNE_P = 0.1  # the Wilcoxon pruner's p-value threshold
 
 
 @dataclass(frozen=True)
@@ -123,6 +128,14 @@ def collision_penalty(spec: TuneSpec, values: dict[str, Any]) -> float:
         scenario_sets, _ = parse_sets(task.set_items())
         bounds.append(error_bound(load_scenario(task.scenario, scenario_sets)))
     return 2.0 * max(bounds)
+
+
+def run_value(row: dict[str, Any], penalty: float) -> float:
+    """One run's figure for the pruner: its ``tracking_error`` plus the penalty for its
+    collision steps (a failed run: the penalty, plus one collision step)."""
+    if row.get("status") != "ok":
+        return 2.0 * penalty
+    return float(row["tracking_error"]) + penalty * int(row["collisions"])
 
 
 def score(rows: Sequence[dict[str, Any]], penalty: float) -> dict[str, Any]:
@@ -209,7 +222,7 @@ def _recover(optuna, study, storage, owner: str) -> int:
 
 
 def open_study(out_dir: str | Path, storage: str | None, study_name: str,
-               spec: TuneSpec, resume: bool, pruner_startup: int = 5):
+               spec: TuneSpec, resume: bool, prune_p: float = PRUNE_P):
     """Create the study, or load it on ``resume`` after checking it is the same study."""
     optuna = require_optuna()
     url = storage_url(out_dir, storage)
@@ -224,8 +237,7 @@ def open_study(out_dir: str | Path, storage: str | None, study_name: str,
     study = optuna.create_study(
         storage=store, study_name=study_name, direction="minimize", load_if_exists=True,
         sampler=optuna.samplers.TPESampler(seed=spec.sampler_seed),
-        pruner=optuna.pruners.MedianPruner(n_startup_trials=pruner_startup,
-                                           n_warmup_steps=0))
+        pruner=_pruner(optuna, prune_p))
     new = json.loads(json.dumps(spec.to_json()))
     old = study.user_attrs.get(SPEC_ATTR)
     if old is None:
@@ -235,6 +247,14 @@ def open_study(out_dir: str | Path, storage: str | None, study_name: str,
         raise UserError(f"--resume: {where} holds a different study {study_name!r} "
                         f"(differs in: {', '.join(diff)})")
     return optuna, study, store
+
+
+def _pruner(optuna, prune_p: float):
+    if prune_p <= 0:
+        return optuna.pruners.NopPruner()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # experimental in Optuna 3.6-4
+        return optuna.pruners.WilcoxonPruner(p_threshold=prune_p, n_startup_steps=2)
 
 
 def finished_trials(study) -> int:
@@ -255,7 +275,7 @@ def run_study(
     workers: int | None = None,
     address: str | None = None,
     resume: bool = False,
-    pruner_startup: int = 5,
+    prune_p: float = PRUNE_P,
     progress: bool = True,
 ):
     """Run trials until the study holds ``trials`` finished (complete or pruned) ones;
@@ -269,8 +289,7 @@ def run_study(
     out = Path(out_dir)
     _prepare_out(out)
     with locked(out):
-        optuna, study, store = open_study(out, storage, study_name, spec, resume,
-                                          pruner_startup)
+        optuna, study, store = open_study(out, storage, study_name, spec, resume, prune_p)
         owner = f"{socket.gethostname()}:{out.resolve()}"
         _recover(optuna, study, store, owner)
         done = finished_trials(study)
@@ -279,6 +298,8 @@ def run_study(
         runner = Runner(backend, workers, address)
         chunks = seed_chunks(spec.seeds, len(spec.scenarios), runner.workers)
         runs_path = out / RUNS_FILE
+        instance = {(seed, sc): i for i, (seed, sc) in enumerate(
+            (seed, sc) for seed in spec.seeds for sc in spec.scenarios)}
 
         def objective(trial) -> float:
             trial.set_user_attr("owner", owner)
@@ -292,8 +313,9 @@ def run_study(
                     r["trial"] = trial.number
                 _append_rows(runs_path, new)
                 rows += new
+                for r in new:
+                    trial.report(run_value(r, penalty), step=instance[r["seed"], r["scenario"]])
                 s = score(rows, penalty)
-                trial.report(s["value"], step=len(rows) // len(spec.scenarios))
                 last = i == len(chunks) - 1
                 if last or trial.should_prune():
                     break
