@@ -287,3 +287,31 @@ def test_one_study_at_a_time_per_directory(cli, tmp_path):
                            "--trials", "1", "--set", "time.duration=5", "--out", out)
     assert code == 2 and "another tracking tune is running" in err
     assert json.dumps(sorted(p.name for p in out.iterdir())) == '["tune.lock"]'
+
+
+def test_processes_with_their_own_out_share_one_storage_url(cli, tmp_path):
+    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    base = ["--controller", "cec", "--space", "cost.R=0.1:1", "--seeds", "0", "--set",
+            "time.duration=5", "--workers", "1", "--storage", url, "--quiet"]
+    assert cli("tune", *base, "--trials", "1", "--out", tmp_path / "a")[0] == 0
+    code, _, err = cli("tune", *base, "--trials", "2", "--out", tmp_path / "b", "--resume")
+    assert code == 0, err
+    trials = optuna.load_study(study_name="tune", storage=url).trials
+    assert [t.state for t in trials] == [TrialState.COMPLETE] * 2
+    assert list(rows_by_trial(tmp_path / "a")) == [0]
+    assert list(rows_by_trial(tmp_path / "b")) == [1]
+    assert not (tmp_path / "a" / "study.db").exists()
+    code, text, err = cli("tune", "--report", tmp_path / "a", "--storage", url)
+    assert code == 0 and "trials: 2 complete" in text, err
+
+
+def test_ray_backend_gives_the_local_backends_trials(tmp_path):
+    spec = TuneSpec("cec", parse_space(["cost.R=0.1:2:log"]), seeds=(0, 1),
+                    fixed=(("time.duration", 10.0),))
+    values = {}
+    for backend in ("local", "ray"):
+        study = run_study(spec, tmp_path / backend, 2, backend=backend, workers=2,
+                          progress=False)
+        values[backend] = [(t.params, t.value) for t in study.trials]
+    assert values["ray"] == values["local"]
+    assert len(values["local"]) == 2

@@ -4,6 +4,7 @@ processes and each worker keeps the controllers it built."""
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -66,6 +67,7 @@ class Runner:
         self._ray = ray
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False,
+                                      "logging_level": logging.WARNING,  # our own progress
                                       "runtime_env": {"env_vars": dict(THREAD_ENV)}}
             if self.address is None:
                 kwargs["num_cpus"] = self.workers
