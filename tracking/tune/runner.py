@@ -69,8 +69,8 @@ class Runner:
             kwargs: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False,
                                       "logging_level": logging.WARNING,  # our own progress
                                       "runtime_env": {"env_vars": dict(THREAD_ENV)}}
-            if self.address is None:
-                kwargs["num_cpus"] = self.workers
+            if self.address is None:  # a local instance on loopback only
+                kwargs.update(num_cpus=self.workers, _node_ip_address="127.0.0.1")
             else:
                 kwargs["address"] = self.address
             ray.init(**kwargs)
