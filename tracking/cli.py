@@ -19,6 +19,7 @@ COMMANDS: list[str] = [
     "tracking.cli_sweep",
     "tracking.cli_gpi",
     "tracking.cli_identify",
+    "tracking.cli_tune",
     "tracking.bench",
 ]
 
