@@ -33,15 +33,6 @@ def main() -> None:
                       resume=(Path(args.out) / "sweep.json").exists())
     rows = store.ordered_rows()
     groups = [(None, a) for a in aggregate(rows, [])]
-    if "cec" in spec.controllers:
-        # CEC with the larger margin the MuJoCo plant's model mismatch calls for
-        wide = SweepSpec(controllers=("cec",), sims=spec.sims, seeds=spec.seeds, noise=True,
-                         fixed=(("cec.margin", 0.2),))
-        out = Path(args.out) / "cec_margin_0.2"
-        wide_rows = run_sweep(wide, out, workers=args.workers,
-                              resume=(out / "sweep.json").exists()).ordered_rows()
-        groups += [("cec (margin 0.2)", a) for a in aggregate(wide_rows, [])]
-        rows = rows + [dict(r, controller="cec (margin 0.2)") for r in wide_rows]
     lines = ["| controller | sim | tracking_error | seed_error | position RMSE [m] | "
              "min clearance [m] | runs with a collision | median ms/step | p99 ms/step | "
              "failures |", "|---|---|---|---|---|---|---|---|---|---|"]
