@@ -282,3 +282,53 @@ def test_horizon_is_bounded_with_a_clear_error(cli):
     assert code == 2 and err.count("\n") == 1
     assert f"cec.horizon: must be <= {MAX_HORIZON} steps" in err and "got 100" in err
     assert CecOptions(horizon=MAX_HORIZON).horizon == MAX_HORIZON
+
+
+PARKED = """
+name = "parked"
+[time]
+duration = 60.0
+[robot]
+start = [-0.62, 0.0, 0.0]
+[reference]
+kind = "circle"
+radius = 0.55
+speed = 0.1
+[arena]
+obstacles = [[0.0, 0.0, 0.5]]
+"""
+
+
+def _longest_park(result, pad: float) -> int:
+    """The longest run of steps standing still (v < 0.02) inside the margin."""
+    clear = result.scenario.arena.clearance(result.states[:-1, :2], pad)
+    parked = (result.controls[:, 0] < 0.02) & (clear < 0.0)
+    best = run_len = 0
+    for p in parked:
+        run_len = run_len + 1 if p else 0
+        best = max(best, run_len)
+    return best
+
+
+def test_cec_escapes_when_parked_inside_its_margin_under_noise(write_scenario):
+    """Started 0.12 m from an obstacle it faces (inside the 0.15 m margin), tracking a slow
+    circle that runs 0.05 m outside the obstacle. Without the escape the plan parks inside
+    the margin for many steps (13 in seed 2) and the noise walks the robot in (12 collision
+    steps over seeds 0-4, measured); with it the parks are short and collisions rare (1
+    step, measured). The escape does not make the margin noise-proof: a robot tracking
+    this close can still be pushed in by a single 3σ draw, and an escape guess is kept
+    only when it is cheaper for the NLP."""
+    sc = load_scenario(write_scenario(PARKED))
+    sim = KinematicSimulator(sc, noise=True)
+    pad = sc.robot.radius + CecOptions().margin
+    parks, hits, escapes = {}, {}, 0
+    for escape in (False, True):
+        ctrl = make_controller("cec", {"escape": escape})
+        results = [run(sc, sim, ctrl, seed=s) for s in range(5)]
+        parks[escape] = max(_longest_park(r, pad) for r in results)
+        hits[escape] = sum(r.metrics["collisions"] for r in results)
+        escapes += sum(r.controller_info["escapes"] for r in results) if escape else 0
+    assert parks[False] >= 8 and hits[False] >= 5
+    assert parks[True] <= 4
+    assert 4 * hits[True] <= hits[False]
+    assert escapes > 0
