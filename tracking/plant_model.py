@@ -55,6 +55,23 @@ class PlantModel(ABC):
         """The model's parameters, for result files and fingerprints."""
         return {}
 
+    def chord_deviation(self, dt: float, u_min, u_max, n: int = 9) -> float:
+        """The largest distance [m] between the path of one step and the straight chord
+        between its end points, over an n-per-axis grid of commands and previous commands
+        in the box (position only; the pose starts at the origin, heading 0 — the model is
+        invariant to both). A collision check on the chord with this much more clearance
+        covers the path."""
+        lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
+        axes = [np.linspace(lo[i % 2], hi[i % 2], n) for i in range(4)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 4)
+        u, u_prev = grid[:, :2], grid[:, 2:]
+        x0 = np.zeros((len(grid), 3))
+        pts = np.stack([p[..., :2] for p in self.path(x0, u, u_prev, dt, 16)], axis=1)
+        end = pts[:, -1][:, None, :]
+        length2 = np.maximum(np.sum(end * end, axis=-1, keepdims=True), 1e-12)
+        s = np.clip(np.sum(pts * end, axis=-1, keepdims=True) / length2, 0.0, 1.0)
+        return float(np.max(np.linalg.norm(pts - s * end, axis=-1)))
+
     def fingerprint(self) -> str:
         """A short hash of the model's kind and parameters (cache keys of GPI policies)."""
         text = json.dumps({"name": self.name, "params": self.params()}, sort_keys=True)
@@ -81,6 +98,9 @@ class EulerModel(PlantModel):
 
     def path(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> list:
         return [unicycle_step(x, u, dt * (i + 1) / n) for i in range(n)]
+
+    def chord_deviation(self, dt: float, u_min, u_max, n: int = 9) -> float:
+        return 0.0  # the step is the straight segment itself
 
 
 def arc_displacement(th: Any, v: Any, dth: Any, dt: float):

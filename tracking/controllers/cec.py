@@ -17,9 +17,10 @@ the exact (L1) penalty ρ leave the solution unchanged whenever the hard problem
 feasible (any ρ above the constraints' multipliers does), and keep it feasible when noise
 pushes the robot inside the margin.
 
-Solvers (``solver``): ``auto`` (default) is ``sqp`` for a memoryless plant model (the
-kinematic plant's Euler step) and ``ipopt`` for a model with an actuator response (MuJoCo's
-identified model), on whose QPs qrqp stalls. ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
+Solvers (``solver``): ``auto`` (default) is ``sqp``. ``hessian``: ``auto`` is the exact
+Hessian for the Euler step and the cost's own (Gauss-Newton) for a model with an actuator
+response (MuJoCo's identified model), whose exact Hessian is costly to evaluate.
+``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
 active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``ipopt`` — the
 report's solver on the same NLP. Both start from the previous primal-dual solution
 shifted by one step. Every call checks the solver's status. An iterate that stopped
@@ -46,6 +47,10 @@ from tracking.plant_model import EulerModel, PlantModel
 from tracking.scenario import Scenario
 
 SOLVERS = ("auto", "sqp", "ipopt")
+HESSIANS = ("auto", "exact", "gauss-newton")
+# Dual tolerance of SQP with the Gauss-Newton Hessian, whose dual residual converges
+# linearly: 3e-3 tracks as well as 1e-4 (measured in MuJoCo, 3 seeds) at 1.4 ms a step.
+GN_DUAL_TOL = 3e-3
 RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_iter)
 # Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
 # not a 0.5 s stall (seen at 1000, the qrqp default).
@@ -68,7 +73,11 @@ class CecOptions:
     horizon: int = 10  # T, control steps predicted
     margin: float = 0.15  # [m] added to every obstacle radius plus footprint, and to walls
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # auto: sqp, or ipopt for an actuated model
+    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # auto: sqp
+    # SQP's Hessian: auto is exact for the Euler step, the cost's (Gauss-Newton) for a
+    # model with an actuator response.
+    hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
+    dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
     max_iter: int = 30  # solver iterations per step
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
@@ -92,6 +101,11 @@ class CecOptions:
             raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
         if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:
             raise OptionError("slack_penalty", f"must be > 0, got {self.slack_penalty}")
+        if self.hessian not in HESSIANS:
+            raise OptionError("hessian", f"must be one of {', '.join(HESSIANS)}, "
+                              f"got {self.hessian!r}")
+        if not np.isfinite(self.dual_tol):
+            raise OptionError("dual_tol", f"must be a finite number, got {self.dual_tol}")
         if self.solver not in SOLVERS:
             raise OptionError("solver", f"must be one of {', '.join(SOLVERS)}, "
                               f"got {self.solver!r}")
@@ -116,8 +130,9 @@ class CecProblem:
 
     The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plant_model`):
     e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Obstacle constraints hold at the
-    stages and at ``path_points`` points inside each step's swept path up to the last
-    constrained stage (walls are convex, so the stages keep the path inside them)."""
+    stages and at ``path_points`` points of each step's chord up to the last constrained
+    stage, there with the model's largest path-to-chord distance added (walls are
+    convex, so the stages keep a straight step inside them)."""
 
     def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel):
         self.T = T = options.horizon
@@ -150,12 +165,18 @@ class CecProblem:
         prev = [u_prev] + [U[:, t] for t in range(T - 1)]
         n_path = options.path_points if options.path_points >= 0 else int(model.swept)
         self.path_points = n_path
+        # The swept path of step t is kept clear through points of its chord, with the
+        # model's largest path-to-chord distance added to their clearance (linear in the
+        # decision variables: the exact path points stall qrqp, measured).
+        self.chord_pad = model.chord_deviation(sc.dt, sc.robot.u_min, sc.robot.u_max) \
+            if n_path else 0.0
         dyn, inside = [], []
         for t in range(T):
             pose = errs[t] + ref[:, t]
-            path = model.path(pose, U[:, t], prev[t], sc.dt, n_path + 1)
-            dyn.append(E[:, t] - (path[-1] - ref[:, t + 1]))
-            inside.append(path[:-1])
+            dyn.append(E[:, t] - (model.step(pose, U[:, t], prev[t], sc.dt) - ref[:, t + 1]))
+            nxt = E[:, t] + ref[:, t + 1]
+            inside.append([pose + (i / (n_path + 1)) * (nxt - pose)
+                           for i in range(1, n_path + 1)])
         pad = sc.robot.radius + options.margin
         xmin, xmax, ymin, ymax = sc.arena.bounds
         cons = []
@@ -166,7 +187,8 @@ class CecProblem:
             cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + pad) + s[i]
                      for cx, cy, r in sc.arena.obstacles]
             for q in inside[t - 1]:  # the swept path of the step that ends at stage t
-                cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2) - (r + pad) + s[i]
+                cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2)
+                         - (r + pad + self.chord_pad) + s[i]
                          for cx, cy, r in sc.arena.obstacles]
         self.n_dyn = 3 * T
         self.n_per_stage = 4 + (1 + n_path) * len(sc.arena.obstacles)
@@ -185,18 +207,27 @@ class CecProblem:
         self._nlp = nlp = {"x": w, "p": p, "f": f, "g": g}
         self._objective = ca.Function("cec_f", [w, p], [f])
         self._rescue: ca.Function | None = None
-        self.solver_name = options.solver
-        if options.solver == "auto":
-            # CasADi's qrqp stalls on the QPs of the identified model (zero steps on
-            # singular KKT systems, measured); IPOPT solves them every time.
-            self.solver_name = "ipopt" if model.uses_previous_command else "sqp"
+        self.solver_name = "sqp" if options.solver == "auto" else options.solver
+        self.hessian = options.hessian
+        if self.hessian == "auto":
+            # The exact Hessian of a model integrated by RK4 costs more to evaluate than
+            # the rest of an SQP iteration; the cost's curvature alone converges in a few
+            # more, cheaper iterations (measured: 2.2 against 4.3 ms a step in MuJoCo).
+            self.hessian = "gauss-newton" if model.uses_previous_command else "exact"
+        dual_tol = options.dual_tol if options.dual_tol > 0 else (
+            GN_DUAL_TOL if self.hessian == "gauss-newton" else options.tol)
         if self.solver_name == "ipopt":
             self.solver = self._ipopt(options.warm_start, options.max_iter)
         else:
-            self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {
+            extra = {}
+            if self.hessian == "gauss-newton":  # the cost's curvature only
+                lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+                extra["hess_lag"] = ca.Function("cec_gn", [w, p, lf, lg],
+                                                [ca.triu(lf * ca.hessian(f, w)[0])])
+            self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {**extra,
                 "print_time": False, "print_header": False, "print_iteration": False,
                 "print_status": False, "error_on_fail": False, "calc_lam_p": False,
-                "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": options.tol,
+                "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": dual_tol,
                 "min_step_size": 1e-10,
                 "convexify_strategy": "eigen-clip", "convexify_margin": 1e-6,
                 "qpsol": "qrqp",
@@ -492,7 +523,8 @@ class CecController(Controller):
 
     def info(self) -> dict[str, Any]:
         its = np.asarray(self.iterations or [0])
-        return {"solver": self.problem.solver_name, "horizon": self.options.horizon,
+        return {"solver": self.problem.solver_name, "hessian": self.problem.hessian,
+                "horizon": self.options.horizon,
                 "margin": self.options.margin, "model": self.model.describe(),
                 "path_points": self.problem.path_points,
                 "iterations": {"mean": float(its.mean()), "median": float(np.median(its)),
