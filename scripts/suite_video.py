@@ -20,8 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from tracking._mujoco import mujoco
-from tracking.cli import ArgumentParser, check_outputs, parse_sets
+from tracking.arguments import parse_sets
+from tracking.cli import ArgumentParser
 from tracking.errors import UserError
+from tracking.files import check_outputs
 
 CAMERAS = ("top", "overview", "follow")
 _BLUE = np.array([0.15, 0.35, 0.95, 1.0], dtype=np.float32)

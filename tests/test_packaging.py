@@ -26,7 +26,8 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     wheel = next(tmp_path.glob("tracking-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for f in ("tracking/models/scene.xml", "tracking/models/diffdrive.xml",
-              "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml"):
+              "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml",
+              "tracking/cli/__init__.py", "tracking/cli/run.py", "tracking/arguments.py"):
         assert f in names
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
@@ -38,3 +39,27 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     assert out.returncode == 0, out.stderr
     models_dir, ngeom = out.stdout.split()
     assert Path(models_dir) == site / "tracking" / "models" and int(ngeom) > 6
+
+
+def test_layers_point_down_nothing_below_the_cli_imports_it():
+    """library <- bench <- CLI: only the command line's own package and ``__main__`` import
+    ``tracking.cli``; the console script and ``python -m tracking`` reach it."""
+    import ast
+
+    offenders = []
+    for path in sorted((ROOT / "tracking").rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[:2] == ("tracking", "cli") or rel == Path("tracking/__main__.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{rel}: {n}" for n in names if n == "tracking.cli"
+                          or n.startswith(("tracking.cli.", "tracking.cli_"))]
+    assert offenders == []
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"tracking": "tracking.cli:main"}
+    out = subprocess.run([sys.executable, "-m", "tracking", "--help"], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert out.returncode == 0 and "run" in out.stdout and "bench" in out.stdout, out.stderr

@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from tracking.cli import check_outputs, parse_sets, seed, write_json_atomic
-from tracking.cli_run import add_problem_arguments
+from tracking.arguments import add_problem_arguments, parse_sets, seed
 from tracking.controllers import make_controller
 from tracking.controllers.cec_naive import NaiveCecController, NaiveCecOptions
 from tracking.errors import UserError
+from tracking.files import check_outputs, write_json_atomic
 from tracking.run import RunResult, run
 from tracking.scenario import Scenario, load_scenario
 from tracking.sim import make_simulator

@@ -22,7 +22,7 @@ TARGETS = {"solve_time_s": 120.0, "peak_memory_gb": 4.0, "min_states": 2_000_000
 
 
 def register(sub) -> None:
-    from tracking.cli_run import add_problem_arguments
+    from tracking.arguments import add_problem_arguments
 
     p = sub.add_parser("gpi", help="GPI solve figures and GPI vs CEC vs baseline",
                        description="Solve the GPI problem (in a child process: time and peak "
@@ -103,9 +103,10 @@ def _runs(name: str, options: dict[str, Any] | None, scenario, seeds: int) -> di
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tracking.cli import check_outputs, parse_sets, write_json_atomic
+    from tracking.arguments import parse_sets
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
+    from tracking.files import check_outputs, write_json_atomic
     from tracking.scenario import load_scenario
 
     if args.seeds < 1 or args.solves < 1:

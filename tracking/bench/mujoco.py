@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracking.cli import check_outputs, write_json_atomic
+from tracking.files import check_outputs, write_json_atomic
 
 
 def register(sub) -> None:

@@ -10,7 +10,8 @@ import time
 
 import numpy as np
 
-from tracking.cli import check_outputs, seed, write_json_atomic
+from tracking.arguments import seed
+from tracking.files import check_outputs, write_json_atomic
 
 
 def register(sub) -> None:

@@ -27,9 +27,9 @@ def register(sub) -> None:
 
 
 def cmd(args: argparse.Namespace) -> int:
-    from tracking.cli import check_outputs, write_json_atomic
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
+    from tracking.files import check_outputs, write_json_atomic
     from tracking.sweep import SweepSpec, run_sweep
 
     check_outputs({"--json": args.json}, args.force)

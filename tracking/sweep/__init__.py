@@ -16,7 +16,7 @@ __all__ = ["SweepSpec", "SweepStore", "Task", "aggregate", "parse_grid", "parse_
 def validate(spec: SweepSpec) -> None:
     """Check every configuration's scenario and options before any run starts, so a typo
     is one clear error now rather than a column of failed rows later."""
-    from tracking.cli import check_option_sets, parse_sets
+    from tracking.arguments import check_option_sets, parse_sets
     from tracking.scenario import load_scenario
     from tracking.sim import make_simulator
 

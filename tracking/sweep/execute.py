@@ -36,7 +36,7 @@ _CONTROLLERS: dict[tuple, Any] = {}  # this process's controllers, built once ea
 
 def run_task(task: Task) -> dict[str, Any]:
     """Run one task; never raises for a failed run: the row says ``status = failed``."""
-    from tracking.cli import parse_sets
+    from tracking.arguments import parse_sets
     from tracking.controllers import make_controller
     from tracking.run import run
     from tracking.scenario import load_scenario

@@ -4,21 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from tracking.cli import check_option_sets, check_outputs, parse_sets, seed, write_json_atomic
+from tracking.arguments import add_problem_arguments, check_option_sets, parse_sets, seed
 from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
+from tracking.files import check_outputs, write_json_atomic
 from tracking.scenario import builtin_names, load_scenario
 from tracking.sim import SIMULATORS, make_simulator
-
-
-def add_problem_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments every command that runs the problem shares."""
-    p.add_argument("--scenario", default="lissajous", metavar="NAME|PATH",
-                   help="a built-in scenario name (see `tracking scenarios`) or a TOML file "
-                   "(default: lissajous, the report's problem)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario value or an option by dotted key, e.g. "
-                   "--set cost.Q=5 --set cec.horizon=15 (repeatable)")
 
 
 def register(sub) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracking.cli_run import add_problem_arguments
+from tracking.arguments import add_problem_arguments
 
 
 def register(sub) -> None:
@@ -52,7 +52,7 @@ def register(sub) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tracking.cli import parse_sets
+    from tracking.arguments import parse_sets
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
     from tracking.scenario import parse_value

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import resource
 
-from tracking.cli import check_outputs, parse_sets
-from tracking.cli_run import add_problem_arguments
+from tracking.arguments import add_problem_arguments, parse_sets
 from tracking.errors import UserError
+from tracking.files import check_outputs
 from tracking.sim import SIMULATORS, make_simulator
 
 
