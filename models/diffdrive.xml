@@ -10,6 +10,8 @@
     wheel radius  = size of geom `left_wheel_collision` (a sphere: one floor contact)
     track width   = distance between bodies `left_wheel` and `right_wheel`
     wheel limits  = ctrlrange of actuators `left_motor` and `right_motor` [rad/s]
+    footprint     = radius of geom `bumper`, the only geom that touches walls and obstacles
+                    (collision bit 2); wheels, chassis and caster touch only the floor (bit 1)
 -->
 <mujoco model="diffdrive">
   <compiler angle="radian" autolimits="true"/>
@@ -76,6 +78,12 @@
       <geom name="chassis_collision" class="collision" type="box" size="0.055 0.045 0.018"
         pos="-0.02 0 0.003" mass="1.0"/>
       <geom name="caster_collision" class="caster" pos="-0.07 0 -0.018"/>
+      <!-- The bumper: the only geom that meets the arena (conaffinity bit 2, that of the
+           walls and obstacles; contype 0, so it never touches the floor). A massless
+           upright cylinder about the tracked point, covering wheels, chassis and caster,
+           so the footprint circle of the clearance figures is the shape that collides. -->
+      <geom name="bumper" class="collision" type="cylinder" size="0.1 0.02" pos="0 0 0.003"
+        contype="0" conaffinity="2" mass="0"/>
       <geom name="caster_visual" class="visual" type="sphere" size="0.015"
         pos="-0.07 0 -0.018" material="hub"/>
       <body name="left_wheel" childclass="wheel" pos="0 0.065 0">

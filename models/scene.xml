@@ -3,6 +3,8 @@
   scenario and are added by `tracking.world.build_spec` (walls at `arena.bounds`, one
   cylinder per circle in `arena.obstacles`); the top camera is placed there to frame the
   bounds. Static arena geoms have conaffinity 0: they touch the robot, never each other.
+  The floor has contype 1 (the wheels, chassis and caster); walls and obstacles contype 2
+  (the robot's bumper only).
 -->
 <mujoco model="diffdrive arena">
   <include file="diffdrive.xml"/>
@@ -21,10 +23,12 @@
       <!-- Walls and obstacles are smooth (friction 0.2, by priority over the robot's 1.0):
            a robot pushed against one slides along it instead of being pinned. -->
       <default class="wall">
-        <geom type="box" material="wall" priority="1" friction="0.2 0.005 0.0001"/>
+        <geom type="box" material="wall" priority="1" friction="0.2 0.005 0.0001"
+          contype="2"/>
       </default>
       <default class="obstacle">
-        <geom type="cylinder" material="obstacle" priority="1" friction="0.2 0.005 0.0001"/>
+        <geom type="cylinder" material="obstacle" priority="1" friction="0.2 0.005 0.0001"
+          contype="2"/>
       </default>
     </default>
   </default>

@@ -7,7 +7,7 @@ import pytest
 from tracking._mujoco import mujoco
 from tracking.errors import OptionError
 from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.sim import make_simulator, plant_scenario
 from tracking.sim.mujoco_sim import MujocoOptions, MujocoSimulator
 from tracking.world import (
     OBSTACLE_HEIGHT,
@@ -19,6 +19,11 @@ from tracking.world import (
 )
 
 OPEN = {"robot.start": [-1.0, -1.0, 0.0], "arena.obstacles": []}
+
+
+def mujoco_scenario(name, overrides=None):
+    """A scenario as the MuJoCo plant sees it (the explicit step callers take)."""
+    return plant_scenario("mujoco", load_scenario(name, overrides))
 
 
 def test_random_wheel_commands_for_ten_seconds_leave_no_warning():
@@ -54,7 +59,7 @@ def _within_five_percent(twist, cmd):
 
 @pytest.mark.parametrize("cmd", [(0.5, 0.0), (1.0, 1.0), (0.3, -0.8), (0.0, 1.0), (1.0, 0.0)])
 def test_command_from_rest_is_reached_within_5_percent_in_one_step(cmd):
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     sim.step(np.array(cmd))
     twist = sim.twist()
@@ -62,7 +67,7 @@ def test_command_from_rest_is_reached_within_5_percent_in_one_step(cmd):
 
 
 def test_chained_commands_are_each_reached_within_5_percent():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     for cmd in CHAINED:
         sim.step(np.array(cmd))
@@ -71,7 +76,7 @@ def test_chained_commands_are_each_reached_within_5_percent():
 
 
 def test_noise_injection_increments_have_zero_mean_and_sigma_spread():
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": []})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": []})
     sim = MujocoSimulator(sc, noise=True)
     n = 600
     states = [sim.reset(3)]
@@ -86,7 +91,7 @@ def test_noise_injection_increments_have_zero_mean_and_sigma_spread():
 
 
 def test_noise_off_leaves_a_standing_robot_still():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     start = sim.reset(0)
     for _ in range(10):
         state = sim.step(np.zeros(2))
@@ -94,7 +99,7 @@ def test_noise_off_leaves_a_standing_robot_still():
 
 
 def test_one_seed_gives_one_run_bit_for_bit():
-    sc = load_scenario("lissajous")
+    sc = mujoco_scenario("lissajous")
 
     def trajectory(seed):
         sim = MujocoSimulator(sc, noise=True)
@@ -109,7 +114,7 @@ def test_one_seed_gives_one_run_bit_for_bit():
 
 
 def test_reset_restarts_the_same_run():
-    sim = MujocoSimulator(load_scenario("lissajous"), noise=True)
+    sim = MujocoSimulator(mujoco_scenario("lissajous"), noise=True)
     runs = []
     for _ in range(2):
         out = [sim.reset(1)]
@@ -147,22 +152,22 @@ def test_walls_have_their_inner_faces_on_the_bounds():
 
 
 def test_driving_straight_into_an_obstacle_counts_collisions():
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
-                                     "arena.obstacles": [[1.0, 0.0, 0.3]]})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.0, 0.3]]})
     sim = MujocoSimulator(sc, noise=False)
     sim.reset(0)
     hits = []
     for _ in range(8):
         sim.step(np.array([0.5, 0.0]))
         hits.append(sim.collided)
-    # 0.7 m to the obstacle's face minus the 0.098 m footprint: contact in step 3.
+    # 0.7 m to the obstacle's face minus the 0.1 m bumper: contact in step 3.
     assert not any(hits[:2])
     assert sum(hits) >= 4
     assert sim.pose()[0] < 1.0 - 0.3  # the cylinder stopped it
 
 
 def test_a_free_path_counts_no_collision():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     for _ in range(8):
         sim.step(np.array([0.5, 0.0]))
@@ -173,9 +178,9 @@ def test_run_loop_counts_mujoco_collisions():
     from tracking.controllers import make_controller
     from tracking.run import run
 
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
-                                     "arena.obstacles": [[1.0, 0.0, 0.3]],
-                                     "time.duration": 5.0})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.0, 0.3]],
+                                       "time.duration": 5.0})
     sim = make_simulator("mujoco", sc, noise=False)
 
     class Straight(type(make_controller("baseline"))):
@@ -192,20 +197,20 @@ def test_footprint_radius_bounds_the_collision_geoms_and_is_small():
     wheel = model.geom("left_wheel_collision")
     assert r >= abs(model.body("left_wheel").pos[1]) + wheel.size[0] - 1e-12
     assert 0.05 < r <= 0.1
-    assert MujocoSimulator(load_scenario("lissajous")).footprint_radius == r
+    assert MujocoSimulator(mujoco_scenario("lissajous")).footprint_radius == r
 
 
 def test_timestep_option_must_divide_the_control_period():
     with pytest.raises(OptionError, match="mujoco.timestep"):
-        MujocoSimulator(load_scenario("lissajous"), options=MujocoOptions(timestep=0.003))
+        MujocoSimulator(mujoco_scenario("lissajous"), options=MujocoOptions(timestep=0.003))
     with pytest.raises(OptionError):
-        make_simulator("mujoco", load_scenario("lissajous"), options={"timestep": -1.0})
-    sim = make_simulator("mujoco", load_scenario("lissajous"), options={"timestep": 0.0025})
+        make_simulator("mujoco", mujoco_scenario("lissajous"), options={"timestep": -1.0})
+    sim = make_simulator("mujoco", mujoco_scenario("lissajous"), options={"timestep": 0.0025})
     assert sim.substeps == 200
 
 
 def test_frame_hook_is_called_at_its_period():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     times = []
     sim.add_frame_hook(0.2, lambda s: times.append(s.data.time))
     sim.reset(0)

@@ -85,3 +85,37 @@ def test_a_simulator_built_for_another_scenario_is_refused():
     a, b = load_scenario("lissajous"), load_scenario("circle")
     with pytest.raises(ValueError, match="built for scenario 'circle'"):
         run(a, make_simulator("kinematic", b), make_controller("baseline"))
+
+
+def test_the_plants_scenario_is_an_explicit_step_run_does_not_swap_it():
+    from tracking.sim import plant_scenario
+    from tracking.sim.mujoco_sim import MujocoSimulator
+
+    sc = load_scenario("lissajous", {"time.duration": 2.0})
+    assert plant_scenario("kinematic", sc) is sc
+    plant = plant_scenario("mujoco", sc)
+    assert plant.robot.radius == pytest.approx(0.1) and sc.robot.radius == 0.0
+    with pytest.raises(ValueError, match="plant_scenario"):
+        MujocoSimulator(sc)
+    sim = MujocoSimulator(plant, noise=False)
+    with pytest.raises(ValueError, match="robot.radius differs"):
+        run(sc, sim, make_controller("baseline"))
+    result = run(plant, sim, make_controller("baseline"))
+    assert result.scenario is plant and result.to_json()["robot_radius"] == plant.robot.radius
+
+
+def test_one_plant_module_steps_the_simulator_and_the_suite():
+    import inspect
+
+    from tracking import suite
+    from tracking.mujoco_plant import MujocoPlant
+    from tracking.sim import mujoco_sim, plant_scenario
+    from tracking.suite import adapter, diffdrive
+
+    env = suite.load("diffdrive", "circle")
+    sim = mujoco_sim.MujocoSimulator(plant_scenario("mujoco", load_scenario("circle")))
+    assert isinstance(env.physics.plant(), MujocoPlant) and isinstance(sim.plant, MujocoPlant)
+    for module in (mujoco_sim, diffdrive, adapter):  # no second copy of the step or the loop
+        source = inspect.getsource(module)
+        assert "mj_step" not in source and "mj_forward" not in source, module.__name__
+        assert "controller.act" not in source, module.__name__

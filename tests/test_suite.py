@@ -18,6 +18,7 @@ from tracking.errors import OptionError, ScenarioError
 from tracking.model import stage_cost
 from tracking.run import run
 from tracking.scenario import load_scenario
+from tracking.sim import plant_scenario
 from tracking.sim.mujoco_sim import MujocoSimulator
 from tracking.suite import diffdrive
 
@@ -170,8 +171,8 @@ def test_episode_is_the_scenario_duration_in_steps_of_dt(domain, task):
 
 @pytest.mark.parametrize("task, noise", [("lissajous", False), ("lissajous_noisy", True)])
 def test_suite_and_mujoco_simulator_give_the_same_trajectory_bit_for_bit(task, noise):
-    env = suite.load("diffdrive", task, task_kwargs={"random": 4})
-    sim = MujocoSimulator(load_scenario("lissajous"), noise=noise)
+    env = suite.load("diffdrive", task, task_kwargs={"random": 4, "random_start": False})
+    sim = MujocoSimulator(plant_scenario("mujoco", load_scenario("lissajous")), noise=noise)
     env.reset()
     a, b, hits_a, hits_b = [sim.reset(4)], [env.physics.pose()], [], []
     for k in range(80):  # drives into the obstacle C2: contacts counted alike too
@@ -203,7 +204,8 @@ def test_noise_stream_continues_across_episodes_and_follows_the_seed():
 
 def test_noise_free_task_does_not_depend_on_the_seed():
     def end(seed):
-        env = suite.load("diffdrive", "circle", task_kwargs={"random": seed})
+        env = suite.load("diffdrive", "circle", task_kwargs={"random": seed,
+                                                              "random_start": False})
         env.reset()
         for _ in range(5):
             env.step(np.array([0.3, 0.2]))
@@ -331,19 +333,23 @@ def test_bad_task_options_are_option_errors():
         suite.load("diffdrive", "scenario", task_kwargs={"overrides": {"cost.gamma": 2.0}})
 
 
-def test_visualize_reward_colours_the_shell_with_the_reward():
+def test_visualize_reward_colours_the_robot_with_dm_controls_materials():
     ref = load_scenario("lissajous").reference.sample([0])[0]
-    env = suite.load("diffdrive", "lissajous", visualize_reward=True)
-    default = env.physics.named.model.mat_rgba["shell"].copy()
+    env = suite.load("diffdrive", "lissajous", task_kwargs={"random_start": False},
+                     visualize_reward=True)
+    rgba = env.physics.named.model.mat_rgba
+    assert env.physics.named.model.geom_matid["chassis_visual"] == \
+        env.physics.model.name2id("self", "material")
     env.reset()
     with env.physics.reset_context():
         env.physics.set_pose(ref)
     env.task.initialize_episode(env.physics)  # reward 1 at the reference: highlighted
-    np.testing.assert_allclose(env.physics.named.model.mat_rgba["shell"], diffdrive._REWARD_RGBA)
+    for name in ("self", "effector", "target"):
+        np.testing.assert_allclose(rgba[name], rgba[name + "_highlight"])
     with env.physics.reset_context():
         env.physics.set_pose(ref + np.array([0.0, 2.5, 0.0]))
     env.task.initialize_episode(env.physics)  # reward ~0 far away: the default colour
-    np.testing.assert_allclose(env.physics.named.model.mat_rgba["shell"], default, atol=1e-6)
+    np.testing.assert_allclose(rgba["self"], rgba["self_default"], atol=1e-6)
 
 
 def test_physics_renders_from_two_cameras():
@@ -368,8 +374,7 @@ def gpi_policy(tmp_path_factory):
 
     options = GPIOptions(n_xy=15, xy_center_spacing=0.08, n_theta=12,
                          theta_center_spacing=0.3, n_v=5, n_w=7, cache=False)
-    plant = MujocoSimulator(load_scenario("lissajous"), noise=False)
-    data, _, _ = solve_policy(plant.scenario, options)
+    data, _, _ = solve_policy(plant_scenario("mujoco", load_scenario("lissajous")), options)
     path = tmp_path_factory.mktemp("gpi") / "small.npz"
     save_policy(path, data)
     return path
@@ -389,7 +394,7 @@ def controller_and_cli_sets(name, request):
 def test_rollout_on_lissajous_reaches_the_tracking_error_of_tracking_run(name, request, cli,
                                                                           tmp_path):
     controller, extra = controller_and_cli_sets(name, request)
-    env = suite.load("diffdrive", "lissajous", task_kwargs={"random": 0})
+    env = suite.load("diffdrive", "lissajous", task_kwargs={"random": 0, "random_start": False})
     result = suite.rollout(env, controller)
     out = tmp_path / "run.json"
     code, _, err = cli("run", "--sim", "mujoco", "--controller", name, "--no-noise",
@@ -401,9 +406,10 @@ def test_rollout_on_lissajous_reaches_the_tracking_error_of_tracking_run(name, r
 
 
 def test_rollout_of_the_baseline_on_noisy_lissajous_is_the_run_loops_run():
-    env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 5})
+    env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 5,
+                                                                  "random_start": False})
     result = suite.rollout(env, make_controller("baseline"))
-    scenario = load_scenario("lissajous")
+    scenario = plant_scenario("mujoco", load_scenario("lissajous"))
     expected = run(scenario, MujocoSimulator(scenario, noise=True), make_controller("baseline"),
                    seed=5)
     np.testing.assert_array_equal(result.states, expected.states)

@@ -189,7 +189,7 @@ class VideoRecorder:
         self._plan = None if plan is None else np.asarray(plan, dtype=float)
 
     def _pose(self, data: mujoco.MjData) -> np.ndarray:
-        from tracking.sim.mujoco_sim import chassis_pose
+        from tracking.mujoco_plant import chassis_pose
 
         return chassis_pose(data, int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id]))
 

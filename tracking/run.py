@@ -92,21 +92,25 @@ def run(
     simulator: Simulator,
     controller: Controller,
     *,
-    seed: int = 0,
+    seed: int | None = 0,
     observers: Sequence[Observer] = (),
     record_plans: bool = False,
     progress: bool = False,
 ) -> RunResult:
     """Run ``controller`` on ``simulator`` for the scenario's steps and measure it.
 
-    The plant's view of the problem is used throughout: ``simulator.scenario``, which is
-    ``scenario`` itself except where the plant has a body larger than ``robot.radius``
-    (MuJoCo), so the controller avoids, and the metrics measure, the real footprint."""
-    plant = simulator.scenario
-    if plant is not scenario and dataclasses.replace(scenario, robot=plant.robot) != plant:
-        raise ValueError(f"the {simulator.name} simulator was built for scenario "
-                         f"{plant.name!r}, not for {scenario.name!r}")
-    scenario = plant
+    ``scenario`` is used as given, for the controller and the metrics; it must be the one
+    the simulator was built for, so build both on
+    ``tracking.sim.plant_scenario(name, scenario)`` (the MuJoCo plant's chassis footprint as
+    ``robot.radius``). ``seed`` goes to ``simulator.reset`` (None: a simulator that
+    continues its streams, as an environment does)."""
+    if simulator.scenario is not scenario and simulator.scenario != scenario:
+        plant = simulator.scenario
+        why = ("robot.radius differs: build both on tracking.sim.plant_scenario()"
+               if dataclasses.replace(scenario, robot=plant.robot) == plant else
+               f"it was built for scenario {plant.name!r}")
+        raise ValueError(f"run(): the {simulator.name} simulator does not run scenario "
+                         f"{scenario.name!r}: {why}")
     K = scenario.steps
     refs = scenario.reference.sample(np.arange(K + 1))
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max

@@ -9,7 +9,6 @@ The simulator, the renderer and the dm_control suite all build their world here.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tracking._mujoco import mujoco
-from tracking.errors import ScenarioError
-from tracking.scenario import Scenario, start_problem
+from tracking.scenario import Scenario
 
 
 def _models_dir() -> Path:
@@ -53,6 +51,9 @@ OBSTACLE_HEIGHT = 0.3  # [m]
 # its wheels down through the floor.
 BURIED_DEPTH = 0.2
 COLLISION_GROUP = 3  # Menagerie habit: collision geoms in group 3, visual ones in group 2
+# Collision bit of walls and obstacles (their contype): a robot geom with this bit in its
+# conaffinity touches them (the bumper); the floor has bit 1.
+ARENA_CONTACT_BIT = 2
 
 
 def obstacle_name(i: int) -> str:
@@ -138,6 +139,13 @@ def _is_descendant(model: mujoco.MjModel, body: int, root: int) -> bool:
     return root == 0
 
 
+def robot_collision_geoms(model: mujoco.MjModel) -> list[int]:
+    """Every geom under body ``base`` that collides with something."""
+    bodies = set(_subtree_bodies(model, model.body(BASE_BODY).id))
+    return [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
+            and (model.geom_contype[g] or model.geom_conaffinity[g])]
+
+
 @dataclass(frozen=True)
 class WorldGeoms:
     """Geom ids of a compiled world, for contact classification."""
@@ -148,10 +156,7 @@ class WorldGeoms:
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> WorldGeoms:
-        base = model.body(BASE_BODY).id
-        bodies = set(_subtree_bodies(model, base))
-        robot = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies
-                 and (model.geom_contype[g] or model.geom_conaffinity[g])]
+        robot = robot_collision_geoms(model)
         obstacles, i = [], 0
         while (gid := mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, obstacle_name(i))) >= 0:
             obstacles.append(gid)
@@ -171,7 +176,8 @@ class WorldGeoms:
 def footprint_radius(model: mujoco.MjModel) -> float:
     """The robot's footprint radius [m]: the radius, in the ground plane, of the smallest
     circle about the ``base`` frame origin (the tracked point, mid-axle) that holds every
-    robot collision geom, read from the compiled model at its rest pose.
+    robot geom that can touch walls and obstacles (``ARENA_CONTACT_BIT`` in its
+    conaffinity: the bumper), read from the compiled model at its rest pose.
 
     Use it as ``robot.radius`` of a scenario to make clearance figures account for the
     chassis (the report's robot is a point, radius 0)."""
@@ -181,7 +187,9 @@ def footprint_radius(model: mujoco.MjModel) -> float:
     origin = data.xpos[base]
     to_base = data.xmat[base].reshape(3, 3).T
     radius = 0.0
-    for g in WorldGeoms.of(model).robot:
+    for g in robot_collision_geoms(model):
+        if not model.geom_conaffinity[g] & ARENA_CONTACT_BIT:
+            continue
         centre = to_base @ (data.geom_xpos[g] - origin)
         rot = to_base @ data.geom_xmat[g].reshape(3, 3)
         size = model.geom_size[g]
@@ -192,7 +200,7 @@ def footprint_radius(model: mujoco.MjModel) -> float:
             signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1)
             corners = centre[:, None] + rot @ (signs * size[:, None])
             reach = np.linalg.norm(corners[:2], axis=0).max()
-        elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE or kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
             axis = rot[:, 2] * size[1]
             ends = [centre + axis, centre - axis]
             # A disc of radius r around an end, tilted: its ground-plane reach is at most r.
@@ -201,19 +209,3 @@ def footprint_radius(model: mujoco.MjModel) -> float:
             reach = np.linalg.norm(centre[:2]) + model.geom_rbound[g]
         radius = max(radius, float(reach))
     return radius
-
-
-def with_footprint(scenario: Scenario, model: mujoco.MjModel) -> Scenario:
-    """The scenario as a plant with this body sees it: ``robot.radius`` raised to the model's
-    footprint radius when the scenario's is smaller (the report's point robot, radius 0, is
-    a 0.098 m chassis here), so controllers keep the body clear and clearance metrics are
-    the body's. A larger scenario radius is kept."""
-    fp = footprint_radius(model)
-    if scenario.robot.radius >= fp:
-        return scenario
-    robot = dataclasses.replace(scenario.robot, radius=fp)
-    problem = start_problem(robot, scenario.arena)
-    if problem:
-        raise ScenarioError(scenario.source, "robot.start",
-                            f"{problem}: the MuJoCo chassis does not fit there")
-    return dataclasses.replace(scenario, robot=robot)

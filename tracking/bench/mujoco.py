@@ -35,12 +35,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from tracking.render import VideoOptions, VideoRecorder
     from tracking.run import run
     from tracking.scenario import load_scenario
+    from tracking.sim import plant_scenario
     from tracking.sim.mujoco_sim import MujocoSimulator
 
     check_outputs({"--json": args.json}, args.force)
     if args.episodes < 1 or args.frames < 2:
         raise UserError("--episodes must be >= 1 and --frames >= 2")
-    scenario = load_scenario(args.scenario)
+    scenario = plant_scenario("mujoco", load_scenario(args.scenario))
     duration = scenario.steps * scenario.dt
 
     walls = []

@@ -8,7 +8,7 @@ import resource
 from tracking.arguments import add_problem_arguments, parse_sets
 from tracking.errors import UserError
 from tracking.files import check_outputs
-from tracking.sim import SIMULATORS, make_simulator
+from tracking.sim import SIMULATORS, plant_scenario, simulator_class
 
 
 def register(sub) -> None:
@@ -49,10 +49,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         raise UserError(f"--set {unknown[0]}.*: `gpi solve` takes only scenario values and "
                         "gpi.* options (and those of --sim)")
     options = build_options(GPIOptions, "gpi", option_sets.get("gpi"))
-    plant = make_simulator(args.sim, load_scenario(args.scenario, scenario_sets), noise=False,
-                           options=option_sets.get(args.sim))
-    scenario = plant.scenario
-    plant.close()
+    if args.sim in option_sets:  # checked, though the plant's options do not change the problem
+        build_options(simulator_class(args.sim).Options, args.sim, option_sets[args.sim])
+    scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
     callback, bar = tqdm_progress(disable=True if args.quiet else None)
     try:
         data, sol, problem = solve_policy(scenario, options, callback)

@@ -9,7 +9,7 @@ from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
 from tracking.files import check_outputs, write_json_atomic
 from tracking.scenario import builtin_names, load_scenario
-from tracking.sim import SIMULATORS, make_simulator
+from tracking.sim import SIMULATORS, make_simulator, plant_scenario
 
 
 def register(sub) -> None:
@@ -57,7 +57,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from tracking.render import VideoOptions
 
         video_options = build_options(VideoOptions, "video", option_sets.get("video"))
-    scenario = load_scenario(args.scenario, scenario_sets)
+    scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
     if args.policy is not None:
         if args.controller != "gpi":
             raise UserError("--policy: only for --controller gpi")

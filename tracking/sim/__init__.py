@@ -23,12 +23,21 @@ def simulator_class(name: str) -> type[Simulator]:
     return getattr(importlib.import_module(module), attr)
 
 
+def plant_scenario(name: str, scenario: Scenario) -> Scenario:
+    """The scenario as simulator ``name`` realises it (:meth:`Simulator.plant_scenario`): the
+    named step before building that simulator, so the caller sees and keeps the problem the
+    plant, the controller and the metrics share (MuJoCo: ``robot.radius`` raised to the
+    chassis footprint)."""
+    return simulator_class(name).plant_scenario(scenario)
+
+
 def make_simulator(
     name: str, scenario: Scenario, noise: bool = True, options: dict[str, Any] | None = None
 ) -> Simulator:
-    """Build simulator ``name`` for ``scenario``; ``options`` are its ``--set name.KEY`` values."""
+    """Build simulator ``name`` for ``scenario`` (as :func:`plant_scenario` gives it);
+    ``options`` are its ``--set name.KEY`` values."""
     cls = simulator_class(name)
     return cls(scenario, noise=noise, options=build_options(cls.Options, name, options))
 
 
-__all__ = ["SIMULATORS", "Simulator", "make_simulator", "simulator_class"]
+__all__ = ["SIMULATORS", "Simulator", "make_simulator", "plant_scenario", "simulator_class"]

@@ -26,8 +26,10 @@ class Simulator(ABC):
     """A plant: ``reset(seed)`` gives the start state, ``step(u)`` advances one control
     period ``scenario.dt`` and gives the new state ``(px, py, θ)``, θ wrapped to [-π, π).
 
-    ``scenario`` is the problem as this plant realises it: a plant with a body may raise
-    ``robot.radius`` to its footprint (MuJoCo does), and the run loop uses it.
+    ``scenario`` is the problem the plant was built for: the caller's scenario after the
+    plant's own adjustment, :meth:`plant_scenario` (a plant with a body raises
+    ``robot.radius`` to its footprint: MuJoCo does). The run loop takes that scenario from
+    the caller and checks that it is the simulator's.
 
     After each ``step``, ``collided`` says whether the robot touched an obstacle or a wall
     during that step. Noise, when on, comes from a numpy Generator seeded in ``reset``, so
@@ -43,6 +45,12 @@ class Simulator(ABC):
         self.options = options if options is not None else self.Options()
         self.collided = False
         self.rng = np.random.default_rng(0)
+
+    @classmethod
+    def plant_scenario(cls, scenario: Scenario) -> Scenario:
+        """The scenario as this plant realises it; build the simulator, the controller and
+        the metrics on it. The kinematic plant takes it as it is."""
+        return scenario
 
     @abstractmethod
     def reset(self, seed: int = 0) -> np.ndarray:

@@ -1,30 +1,83 @@
-"""Drive a suite environment with one of the project's controllers.
+"""Drive a suite environment with one of the project's controllers, through the one run loop.
 
-:func:`rollout` is the agent loop of dm_env (reset, then step until the last time step)
-with a :class:`tracking.controllers.base.Controller` as the agent: at every step it gets the
-robot's true pose (``env.physics.pose()``), returns (v, ω), and the adapter turns that into
-the task's action (normalised or not). The arrays it records are the ones of
-:func:`tracking.run.run`, so the metrics come from :func:`tracking.metrics.compute_metrics`,
-the same figures ``tracking run`` prints.
+:class:`EnvironmentSimulator` is a :class:`tracking.sim.base.Simulator` backed by a suite
+environment: ``reset`` is the environment's reset, ``step(u)`` turns (v, ω) into the task's
+action (normalised or not) and steps the environment, and the state it returns is the
+robot's true pose. :func:`rollout` runs :func:`tracking.run.run` on it, so the episode's
+arrays and metrics are the ones ``tracking run`` computes, and adds what the environment
+gave: actions, rewards, discounts, stage costs, observations.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from tracking.controllers.base import Controller
-from tracking.metrics import compute_metrics
-from tracking.run import check_control
+from tracking.run import run
 from tracking.scenario import Scenario
+from tracking.sim.base import Simulator
 from tracking.suite.diffdrive import Track
 
 # Called after every step with (k, time step, env, controller).
 StepObserver = Callable[[int, Any, Any, Controller], None]
+
+
+class EnvironmentSimulator(Simulator):
+    """A suite environment as a simulator. ``scenario`` is the task's (the MuJoCo plant's
+    view) with the duration of the environment's episode; ``reset(seed)`` reseeds the
+    task's random start and noise (:meth:`Track.reseed`) unless ``seed`` is None, which
+    continues the environment's streams from episode to episode. ``time_step`` is the last
+    ``dm_env.TimeStep``; ``records`` what each step gave."""
+
+    name = "suite"
+
+    def __init__(self, env: Any):
+        task = env.task
+        if not isinstance(task, Track):
+            raise TypeError(f"needs a tracking.suite environment, got task {task!r}")
+        if not np.isfinite(task.episode_steps):
+            raise ValueError("the environment has no time limit: a run needs whole episodes")
+        sc = task.scenario
+        steps = int(task.episode_steps)
+        if steps != sc.steps:
+            sc = replace(sc, time=replace(sc.time, duration=steps * sc.dt))
+        super().__init__(sc, noise=task.noise)
+        self.env = env
+        self.task = task
+        self.physics = env.physics
+        self.time_step: Any = None
+        self.records: dict[str, list] = {}
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        if seed is not None:
+            self.task.reseed(seed)
+        self.rng = self.task.noise_rng
+        self.time_step = self.env.reset()
+        self.collided = False
+        self.records = {"actions": [], "rewards": [], "discounts": [], "stage_costs": [],
+                        "observations": [self._observation()]}
+        return self.physics.pose()
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        if self.time_step is None or self.time_step.last():
+            raise RuntimeError("the episode has ended: reset first")
+        action = self.task.action_from_control(u)
+        self.time_step = ts = self.env.step(action)
+        self.collided = self.task.collided
+        r = self.records
+        r["actions"].append(action)
+        r["rewards"].append(ts.reward)
+        r["discounts"].append(ts.discount)
+        r["stage_costs"].append(self.task.stage_cost)
+        r["observations"].append(self._observation())
+        return self.physics.pose()
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        return {key: np.array(v) for key, v in self.time_step.observation.items()}
 
 
 @dataclass
@@ -68,75 +121,31 @@ class SuiteRollout:
                 f"min_clearance {m['min_clearance']:.4f} m")
 
 
-def rollout(env: Any, controller: Controller, *, observers: tuple[StepObserver, ...] = (),
-            progress: bool = False) -> SuiteRollout:
+def rollout(env: Any, controller: Controller, *, seed: int | None = None,
+            observers: tuple[StepObserver, ...] = (), progress: bool = False) -> SuiteRollout:
     """Run one episode of ``env`` (a ``tracking.suite`` environment) with ``controller``
-    acting on the true pose; return the per-step arrays and the run's metrics.
+    acting on the true pose, by :func:`tracking.run.run` on an
+    :class:`EnvironmentSimulator`; return the per-step arrays and the run's metrics.
 
-    The environment is reset here, so its seed (``task_kwargs={"random": seed}``) and the
-    episode count decide the noise: the first episode of a fresh environment with seed s
-    is the episode of ``tracking run --sim mujoco --seed s``."""
-    task = env.task
-    if not isinstance(task, Track):
-        raise TypeError(f"rollout needs a tracking.suite environment, got task {task!r}")
-    scenario = task.scenario
-    u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
-    physics = env.physics
-
-    start = time.perf_counter()
-    controller.reset(scenario)
-    ts = env.reset()
-    states, controls, actions = [physics.pose()], [], []
-    rewards, discounts, costs, collided, times = [], [], [], [], []
-    observations = {key: [np.array(v)] for key, v in ts.observation.items()}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(desc=f"{controller.name}/suite", unit="step", leave=False)
-    while not ts.last():
-        k = len(controls)
-        t0 = time.perf_counter()
-        u = np.asarray(controller.act(k, states[-1].copy()), dtype=float)
-        times.append(time.perf_counter() - t0)
-        check_control(controller, k, u, u_min, u_max)
-        action = task.action_from_control(u)
-        ts = env.step(action)
-        states.append(physics.pose())
-        controls.append(task.control.copy())
-        actions.append(action)
-        rewards.append(ts.reward)
-        discounts.append(ts.discount)
-        costs.append(task.stage_cost)
-        collided.append(task.collided)
-        for key, v in ts.observation.items():
-            observations[key].append(np.array(v))
-        for observe in observers:
-            observe(k, ts, env, controller)
-        if bar is not None:
-            bar.update()
-    if bar is not None:
-        bar.close()
-    wall = time.perf_counter() - start
-
-    states_a = np.array(states)
-    refs = scenario.reference.sample(np.arange(len(states)))
-    controls_a = np.array(controls).reshape(-1, 2)
-    times_a = np.array(times)
-    collided_a = np.array(collided, dtype=bool)
-    result = SuiteRollout(
-        scenario=scenario, controller=controller.name, task=_task_name(env),
-        states=states_a, refs=refs, controls=controls_a,
-        actions=np.array(actions).reshape(-1, 2), rewards=np.array(rewards, dtype=float),
-        discounts=np.array(discounts, dtype=float), stage_costs=np.array(costs),
-        collided=collided_a, step_times_s=times_a,
-        observations={key: np.stack(v) for key, v in observations.items()},
-        solver_failures=controller.solver_failures, wall_time_s=wall,
+    The environment is reset here. With ``seed`` None its own streams decide the start and
+    the noise (``task_kwargs={"random": s}`` and the episode count); with a seed they start
+    anew from it. With a fixed start (``random_start=False``), the first episode with seed
+    s is the run of ``tracking run --sim mujoco --seed s``."""
+    sim = EnvironmentSimulator(env)
+    wrapped = [lambda k, _state, s, c, observe=observe: observe(k, s.time_step, s.env, c)
+               for observe in observers]
+    res = run(sim.scenario, sim, controller, seed=seed, observers=wrapped, progress=progress)
+    rec = sim.records
+    return SuiteRollout(
+        scenario=res.scenario, controller=res.controller, task=env.task.task_name,
+        states=res.states, refs=res.refs, controls=res.controls,
+        actions=np.array(rec["actions"], dtype=float).reshape(-1, 2),
+        rewards=np.array(rec["rewards"], dtype=float),
+        discounts=np.array(rec["discounts"], dtype=float),
+        stage_costs=np.array(rec["stage_costs"], dtype=float),
+        collided=res.collided, step_times_s=res.step_times_s,
+        observations={key: np.stack([o[key] for o in rec["observations"]])
+                      for key in rec["observations"][0]},
+        solver_failures=res.solver_failures, wall_time_s=res.wall_time_s,
+        metrics=res.metrics,
     )
-    result.metrics = compute_metrics(scenario, states_a, refs, controls_a, times_a, collided_a,
-                                     controller.solver_failures)
-    return result
-
-
-def _task_name(env: Any) -> str:
-    return env.task.task_name

@@ -2,12 +2,12 @@
 arena, as dm_control tasks.
 
 The physics is the world of :func:`tracking.world.build_spec` (the MJCF of ``models/`` plus
-the scenario's walls and obstacles), compiled once and wrapped without an XML copy; a control
-step is the one of ``--sim mujoco`` (:mod:`tracking.sim.mujoco_sim`): (v, ω) mapped to wheel
-speeds by :class:`tracking.wheels.WheelGeometry`, held for ``time.dt`` of physics, contacts
-with obstacles and walls counted in every physics step, then the scenario's noise injected
-into the chassis pose. With the same seed and the same controls the two give the same
-trajectory, bit for bit.
+the scenario's walls and obstacles) dressed in dm_control's common materials, skybox and
+visual settings (the robot's shell is material ``self``, its heading marker ``effector``),
+compiled once and wrapped without an XML copy. ``Physics`` and ``Track`` are thin views of
+the one MuJoCo plant, :class:`tracking.mujoco_plant.MujocoPlant` (which documents the control
+step, collisions, clearance and the noise injection): the same plant as ``--sim mujoco``, so
+with the same start, seed and controls the two give the same trajectory, bit for bit.
 
 Action (``action_spec``), shape (2,), float64:
 
@@ -45,16 +45,19 @@ in which the robot touched an obstacle or a wall. The report's cost is not the r
 task exposes the realised stage cost ℓ(e_k, u_k) of the step just taken as
 ``env.task.stage_cost`` (with ``collided``, ``contact_substeps`` and ``control``).
 
-An episode starts at the scenario's ``robot.start`` (or, with ``random_start=True``, at a
-collision-free pose drawn around it from ``random``), lasts the scenario's duration
-(``time_limit`` overrides it) and never terminates early; the discount is 1.
+An episode starts at a collision-free pose drawn from the task's ``random`` around the
+scenario's ``robot.start`` (dm_control's habit: every reset a new initial state), or exactly
+at ``robot.start`` with ``random_start=False`` (the report's fixed start, as ``tracking run``
+has it). It lasts the scenario's duration (``time_limit`` overrides it) and never terminates
+early; the discount is 1. With ``visualize_reward=True`` the materials ``self``, ``effector``
+and ``target`` blend towards their ``*_highlight`` colours with the reward, as in
+dm_control's suite.
 """
 
 from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,32 +67,21 @@ import numpy as np
 import tracking._mujoco  # noqa: F401 - sets MUJOCO_GL (egl) before dm_control reads it
 from dm_control import mujoco
 # isort: on
+import xml.etree.ElementTree as ET
+
 from dm_control.rl import control
-from dm_control.suite import base
+from dm_control.suite import base, common
 from dm_control.utils import containers, rewards
 from dm_env import specs
 
+from tracking._mujoco import mujoco as mj
 from tracking.errors import OptionError
 from tracking.model import error_state, stage_cost, wrap_angle
+from tracking.mujoco_plant import MujocoPlant, plant_scenario, substeps_of
 from tracking.scenario import ArenaConfig, Scenario, load_scenario
 from tracking.sim.base import draw_noise
-from tracking.sim.mujoco_sim import (
-    chassis_pose,
-    chassis_twist,
-    free_joint_addresses,
-    inject_pose_noise,
-    step_counting_contacts,
-)
 from tracking.wheels import WheelGeometry
-from tracking.world import (
-    WALL_NAMES,
-    WHEEL_JOINTS,
-    WorldGeoms,
-    build_model,
-    footprint_radius,
-    with_footprint,
-    yaw_quat,
-)
+from tracking.world import build_spec
 
 SUITE = containers.TaggedTasks()
 
@@ -101,8 +93,10 @@ START_POSITION_SPREAD = 0.3  # random start: offset radius [m] around robot.star
 START_HEADING_SPREAD = 0.5  # random start: heading offset half-width [rad]
 START_CLEARANCE = 0.05  # random start: free space [m] kept around the footprint
 _START_TRIES = 1000
-_REWARD_MATERIAL = "shell"  # coloured by the reward with visualize_reward=True
-_REWARD_RGBA = np.array([0.1, 0.8, 0.2, 1.0])
+# dm_control's conventions: the robot's body in material ``self``, its heading marker in
+# ``effector`` (the reward colours both, and ``target``, with visualize_reward=True).
+ROBOT_MATERIALS = {"chassis_visual": "self", "deck_visual": "decoration",
+                   "heading_visual": "effector"}
 
 
 # --------------------------------------------------------------------------- tasks
@@ -119,23 +113,20 @@ def _environment(scenario: Scenario, noise: bool, normalised: bool, time_limit: 
         if key in env_kwargs:
             raise OptionError(f"environment_kwargs.{key}", "the control period is the "
                               "scenario's time.dt; set it there")
+    scenario = plant_scenario(scenario)  # the MuJoCo plant's view: the footprint radius
     physics = Physics.from_scenario(scenario)
-    scenario = with_footprint(scenario, physics.model.ptr)
-    task = Track(scenario, noise=noise, normalised_actions=normalised, random=random,
-                 **task_options)
-    try:
-        n_sub_steps = control.compute_n_steps(scenario.dt, physics.timestep())
-    except ValueError:
-        raise OptionError("time.dt", f"{scenario.dt} s is not a whole number of physics "
-                          f"steps of {physics.timestep()} s") from None
+    n_sub_steps = physics.plant().substeps
     limit = scenario.steps * scenario.dt if time_limit is None else float(time_limit)
     if not limit > 0:
         raise OptionError("time_limit", f"must be > 0 s, got {time_limit}")
+    steps = math.inf
     if math.isfinite(limit):
         # dm_control ends the episode once steps >= limit / control_timestep: ask for half a
         # step less than the whole number of steps, so float rounding cannot add a step.
         steps = math.ceil(limit / scenario.dt - 1e-9)
         limit = (steps - 0.5) * physics.timestep() * n_sub_steps
+    task = Track(scenario, noise=noise, normalised_actions=normalised, random=random,
+                 episode_steps=steps, **task_options)
     return control.Environment(physics, task, time_limit=limit, n_sub_steps=n_sub_steps,
                                **env_kwargs)
 
@@ -190,107 +181,139 @@ def scenario(time_limit: float | None = None, random: Any = None,
 # --------------------------------------------------------------------------- physics
 
 
-@dataclass(frozen=True)
-class _Plant:
-    """What the accessors read from a compiled world, computed once per model."""
+def dress(spec: mj.MjSpec) -> mj.MjSpec:
+    """Give a world of :func:`tracking.world.build_spec` dm_control's common look: its
+    textures and materials (``grid``, ``self``, ``self_default``, ``self_highlight``,
+    ``effector``, ``target``, …; a name the scene already has takes dm_control's values),
+    its skybox and visual settings, and the robot's visual geoms in ``ROBOT_MATERIALS``."""
+    for key in ("./common/materials.xml", "./common/skybox.xml"):
+        for el in ET.fromstring(common.ASSETS[key]).find("asset"):
+            _asset(spec, el)
+    visual = ET.fromstring(common.ASSETS["./common/visual.xml"]).find("visual")
+    light = visual.find("headlight")
+    for attr in ("ambient", "diffuse", "specular"):
+        setattr(spec.visual.headlight, attr, _floats(light.get(attr)))
+    spec.visual.map.znear = float(visual.find("map").get("znear"))
+    spec.visual.quality.shadowsize = int(visual.find("quality").get("shadowsize"))
+    for geom, material in ROBOT_MATERIALS.items():
+        spec.geom(geom).material = material
+    return spec
 
-    model: Any  # the mujoco.MjModel these facts are for
-    qpos_adr: int
-    qvel_adr: int
-    arena_geom: np.ndarray
-    wheels: WheelGeometry
-    arena: ArenaConfig
-    footprint_radius: float
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split()]
+
+
+def _asset(spec: mj.MjSpec, el: ET.Element) -> None:
+    name = el.get("name")
+    if el.tag == "texture":
+        tex = spec.texture(name) or spec.add_texture(name=name)
+        tex.type = getattr(mj.mjtTexture, f"mjTEXTURE_{el.get('type').upper()}")
+        tex.builtin = getattr(mj.mjtBuiltin, f"mjBUILTIN_{el.get('builtin').upper()}")
+        tex.rgb1, tex.rgb2 = _floats(el.get("rgb1")), _floats(el.get("rgb2"))
+        tex.width, tex.height = int(el.get("width")), int(el.get("height"))
+        if el.get("mark"):
+            tex.mark = getattr(mj.mjtMark, f"mjMARK_{el.get('mark').upper()}")
+            tex.markrgb = _floats(el.get("markrgb"))
+    elif el.tag == "material":
+        mat = spec.material(name) or spec.add_material(name=name)
+        mat.rgba = _floats(el.get("rgba", "1 1 1 1"))
+        if el.get("texture"):
+            mat.textures[int(mj.mjtTextureRole.mjTEXROLE_RGB)] = el.get("texture")
+            mat.texrepeat = _floats(el.get("texrepeat", "1 1"))
+            mat.texuniform = el.get("texuniform") == "true"
+        mat.reflectance = float(el.get("reflectance", "0"))
 
 
 class Physics(mujoco.Physics):
-    """Physics of the ``diffdrive`` domain, with named accessors for the robot and its
-    arena. ``step`` is the MuJoCo plant's: plain ``mj_step``s with the contacts counted
-    (``contact_substeps``), so the Environment's ``legacy_step`` has no effect here;
-    ``after_substep`` (None or a callable taking the physics) is called after each
-    physics step, for videos of the motion between control steps."""
+    """Physics of the ``diffdrive`` domain: a view of the MuJoCo plant (:meth:`plant`, a
+    :class:`tracking.mujoco_plant.MujocoPlant` on this physics' model and data) with named
+    accessors for the robot and its arena. ``step`` is the plant's
+    :meth:`~tracking.mujoco_plant.MujocoPlant.advance`, so the Environment's ``legacy_step``
+    has no effect here; ``after_substep`` (None or a callable taking the physics) is called
+    after each physics step, for videos of the motion between control steps."""
 
     after_substep = None
-    contact_substeps = 0  # physics steps of the last ``step`` with an arena contact
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> Physics:
-        """The scenario's world (:func:`tracking.world.build_model`), compiled once and
-        wrapped as it is: no XML round trip, no second copy of the model."""
+        """The scenario's world (:func:`tracking.world.build_spec`, :func:`dress`), compiled
+        once and wrapped as it is: no XML round trip, no second copy of the model."""
         from dm_control.mujoco.wrapper import MjModel
 
-        return cls.from_model(MjModel(build_model(scenario)))
+        physics = cls.from_model(MjModel(dress(build_spec(scenario)).compile()))
+        physics._dt = scenario.dt
+        return physics
 
-    def _plant(self) -> _Plant:
-        raw = self.model.ptr
+    def plant(self) -> MujocoPlant:
+        """The plant on this physics' model and data (rebuilt if either was replaced)."""
+        model, data = self.model.ptr, self.data.ptr
         plant = getattr(self, "_plant_cache", None)
-        if plant is None or plant.model is not raw:
-            qpos_adr, qvel_adr = free_joint_addresses(raw)
-            geoms = WorldGeoms.of(raw)
-            plant = _Plant(raw, qpos_adr, qvel_adr, geoms.obstacle_mask(raw),
-                           WheelGeometry.from_model(raw), _arena_of(raw, geoms),
-                           footprint_radius(raw))
+        if plant is None or plant.model is not model or plant.data is not data:
+            dt = getattr(self, "_dt", None)
+            substeps = None if dt is None else substeps_of(dt, float(model.opt.timestep),
+                                                           "time.dt")
+            plant = MujocoPlant(model, data, substeps)
             self._plant_cache = plant
         return plant
 
+    @property
+    def contact_substeps(self) -> int:
+        """Physics states of the last control step in contact with the arena."""
+        return self.plant().contact_substeps
+
     def step(self, nstep: int = 1) -> None:
-        """Advance ``nstep`` physics steps with the control held, counting the steps with a
-        robot contact on an obstacle or a wall (:func:`step_counting_contacts`)."""
-        plant = self._plant()
-        callback = None if self.after_substep is None else (lambda: self.after_substep(self))
+        """Advance ``nstep`` physics steps with the control held
+        (:meth:`MujocoPlant.advance`); the task's ``after_step`` ends the control step."""
+        plant = self.plant()
+        plant.after_substep = (None if self.after_substep is None
+                               else (lambda: self.after_substep(self)))
         with self.check_invalid_state():
-            self.contact_substeps = step_counting_contacts(
-                plant.model, self.data.ptr, nstep, plant.arena_geom, callback)
+            plant.advance(nstep)
 
     # ------------------------------------------------------------------ the robot
 
     def pose(self) -> np.ndarray:
         """(x [m], y [m], θ [rad]) of the chassis frame (mid-axle), θ wrapped to [-π, π)."""
-        return chassis_pose(self.data.ptr, self._plant().qpos_adr)
+        return self.plant().pose()
 
     def set_pose(self, pose) -> None:
         """Put the chassis at (x, y, θ), on the floor (the model's rest height), at rest.
         Call inside ``reset_context()``, or call ``forward()`` after."""
-        adr, dof = self._plant().qpos_adr, self._plant().qvel_adr
-        x, y, th = (float(v) for v in pose)
-        q = self.data.qpos
-        q[adr:adr + 3] = (x, y, self.model.qpos0[adr + 2])
-        q[adr + 3:adr + 7] = yaw_quat(th)
-        self.data.qvel[dof:dof + 6] = 0.0
+        self.plant().set_pose(pose)
 
     def twist(self) -> np.ndarray:
         """Measured body twist: forward speed [m/s] and yaw rate [rad/s] of the chassis."""
-        p = self._plant()
-        return chassis_twist(p.model, self.data.ptr, p.qpos_adr, p.qvel_adr)
+        return self.plant().twist()
 
     def wheel_speeds(self) -> np.ndarray:
         """Measured (left, right) wheel speeds [rad/s]."""
-        return self.named.data.qvel[list(WHEEL_JOINTS)].copy()
+        return self.plant().wheel_speeds()
 
     def wheels(self) -> WheelGeometry:
         """The wheel-speed mapper read from this model (radius, track, motor ranges)."""
-        return self._plant().wheels
+        return self.plant().wheels
 
     def set_twist(self, v: float, w: float) -> None:
         """Command body twist (v [m/s], ω [rad/s]): the wheel speeds of the mapper, scaled
         into the motors' range with the curvature kept."""
-        np.copyto(self.data.ctrl, self._plant().wheels.command(v, w))
+        self.plant().command((v, w))
 
     def inject_pose_noise(self, w: np.ndarray) -> None:
-        """Add noise (Δx, Δy, Δθ) to the chassis pose, as the MuJoCo simulator does."""
-        p = self._plant()
-        inject_pose_noise(p.model, self.data.ptr, p.qpos_adr, p.qvel_adr, w)
+        """Move the chassis by the noise (Δx, Δy, Δθ), as the plant does."""
+        self.plant().inject(w)
+        self.forward()
 
     def footprint_radius(self) -> float:
-        """Ground-plane radius [m] of the robot's collision geoms about the tracked point."""
-        return self._plant().footprint_radius
+        """Radius [m] of the robot's bumper about the tracked point."""
+        return self.plant().footprint_radius
 
     # ------------------------------------------------------------------ the arena
 
     def arena(self) -> ArenaConfig:
         """The arena as this model has it: the obstacle cylinders' centres and radii and
         the walls' inner faces, read from the compiled geoms."""
-        return self._plant().arena
+        return self.plant().arena
 
     def clearances(self, radius: float = 0.0) -> np.ndarray:
         """Signed clearance [m] of the tracked point, less ``radius``, to each obstacle,
@@ -319,17 +342,6 @@ class Physics(mujoco.Physics):
         return np.array([[xmin - x, 0.0], [xmax - x, 0.0], [0.0, ymin - y], [0.0, ymax - y]])
 
 
-def _arena_of(model: Any, geoms: WorldGeoms) -> ArenaConfig:
-    obstacles = tuple((float(model.geom_pos[g, 0]), float(model.geom_pos[g, 1]),
-                       float(model.geom_size[g, 0])) for g in geoms.obstacles)
-    face = {}
-    for name, g in zip(WALL_NAMES, geoms.walls, strict=True):
-        axis = 0 if name.startswith("wall_x") else 1
-        inward = 1.0 if name.endswith("min") else -1.0
-        face[name] = float(model.geom_pos[g, axis] + inward * model.geom_size[g, axis])
-    return ArenaConfig(bounds=tuple(face[n] for n in WALL_NAMES), obstacles=obstacles)
-
-
 def _to_robot_frame(vectors: np.ndarray, theta: float) -> np.ndarray:
     """Rotate world-frame vectors (..., 2) into the frame of a robot heading ``theta``."""
     c, s = math.cos(theta), math.sin(theta)
@@ -349,18 +361,21 @@ class Track(base.Task):
       normalised_actions: actions in [-1, 1]² mapped affinely onto the (v, ω) ranges.
       random_start: start each episode at a pose drawn from ``random`` around
         ``robot.start`` (within ``START_POSITION_SPREAD`` m, ``START_HEADING_SPREAD`` rad),
-        with the footprint ``START_CLEARANCE`` m clear of obstacles and walls.
+        with the footprint ``START_CLEARANCE`` m clear of obstacles and walls (default);
+        False: at ``robot.start`` exactly.
       preview_steps: reference points ahead in the ``preview`` observation (>= 1).
       obstacle_count: nearest obstacles in the ``obstacles`` observation (>= 0).
       random: an int seed, a ``numpy.random.RandomState`` or None. It seeds the random
         start (``self.random``, dm_control's habit) and the noise: with an int seed the
         noise of the first episode is the one of ``MujocoSimulator.reset(seed)``, and the
-        noise stream continues from episode to episode.
+        noise stream continues from episode to episode. :meth:`reseed` starts both anew.
+      episode_steps: control steps of an episode (the environment's time limit).
     """
 
     def __init__(self, scenario: Scenario, noise: bool = True, normalised_actions: bool = False,
-                 random_start: bool = False, preview_steps: int = PREVIEW_STEPS,
-                 obstacle_count: int = OBSTACLE_COUNT, random: Any = None):
+                 random_start: bool = True, preview_steps: int = PREVIEW_STEPS,
+                 obstacle_count: int = OBSTACLE_COUNT, random: Any = None,
+                 episode_steps: float = math.inf):
         if not isinstance(preview_steps, int) or preview_steps < 1:
             raise OptionError("preview_steps", f"must be an integer >= 1, got {preview_steps!r}")
         if not isinstance(obstacle_count, int) or obstacle_count < 0:
@@ -377,7 +392,8 @@ class Track(base.Task):
         self.random_start = bool(random_start)
         self.preview_steps = preview_steps
         self.obstacle_count = obstacle_count
-        self._noise_rng = np.random.default_rng(noise_seed)
+        self.episode_steps = episode_steps
+        self.noise_rng = np.random.default_rng(noise_seed)
         self._u_min = scenario.robot.u_min.astype(float)
         self._u_max = scenario.robot.u_max.astype(float)
         c = scenario.cost
@@ -387,8 +403,13 @@ class Track(base.Task):
         self.control = np.zeros(2)  # (v, ω) applied in the last step [m/s, rad/s]
         self.collided = False  # the last step touched an obstacle or a wall
         self.contact_substeps = 0  # physics steps of the last step with such a contact
-        self._shell_rgba: np.ndarray | None = None
         self.task_name = scenario.name  # "domain/task" when made by tracking.suite.load
+
+    def reseed(self, seed: int) -> None:
+        """Start the random start and the noise streams anew from ``seed``, as a fresh task
+        with ``random=seed`` would have them."""
+        self._random = np.random.RandomState(seed)
+        self.noise_rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ actions
 
@@ -424,15 +445,16 @@ class Track(base.Task):
         """Robot at the scenario's start (or a random free pose near it), step 0.
 
         (``base.Task.initialize_episode`` is not called: it runs ``after_step``, which here
-        would inject a noise draw at the reset.)"""
+        would inject a noise draw at the reset; the reward colours are set here.)"""
         self._k = 0
         self.stage_cost = 0.0
         self.control = np.zeros(2)
         self.collided = False
         self.contact_substeps = 0
+        physics.plant().contact_substeps = 0
         if self.random_start:
             physics.set_pose(self._random_start(physics))
-        self._show_reward(physics)
+        base.Task.after_step(self, physics)  # dm_control's reward colours
 
     def _random_start(self, physics: Physics) -> np.ndarray:
         start = np.array(self.scenario.robot.start, dtype=float)
@@ -456,16 +478,16 @@ class Track(base.Task):
         e = self.error(physics)
         self.stage_cost = float(stage_cost(e, u, *self._cost))
         self.control = u
-        physics.set_twist(u[0], u[1])
+        physics.plant().command(u)
 
     def after_step(self, physics: Physics) -> None:
-        """Read the contacts of the step, inject the noise, advance the step counter."""
-        self.contact_substeps = int(physics.contact_substeps)
+        """End the plant's control step (the noise, the end state's contacts), advance the
+        step counter, colour by the reward."""
+        w = draw_noise(self.noise_rng, self.scenario.noise.sigma) if self.noise else None
+        self.contact_substeps = physics.plant().finish(w)
         self.collided = self.contact_substeps > 0
-        if self.noise:
-            physics.inject_pose_noise(draw_noise(self._noise_rng, self.scenario.noise.sigma))
         self._k += 1
-        self._show_reward(physics)
+        base.Task.after_step(self, physics)
 
     # ------------------------------------------------------------------ readings
 
@@ -521,16 +543,6 @@ class Track(base.Task):
     def get_termination(self, physics: Physics) -> None:
         """Episodes run to the time limit."""
         return None
-
-    def _show_reward(self, physics: Physics) -> None:
-        """With ``visualize_reward``, the chassis shell turns green with the reward."""
-        if not self.visualize_reward:
-            return
-        rgba = physics.named.model.mat_rgba
-        if self._shell_rgba is None:
-            self._shell_rgba = rgba[_REWARD_MATERIAL].copy()
-        blend = float(np.clip(self.get_reward(physics), 0.0, 1.0)) ** 4
-        rgba[_REWARD_MATERIAL] = blend * _REWARD_RGBA + (1.0 - blend) * self._shell_rgba
 
 
 __all__ = ["SUITE", "Physics", "Track"]

@@ -18,7 +18,7 @@ def validate(spec: SweepSpec) -> None:
     is one clear error now rather than a column of failed rows later."""
     from tracking.arguments import check_option_sets, parse_sets
     from tracking.scenario import load_scenario
-    from tracking.sim import make_simulator
+    from tracking.sim import make_simulator, plant_scenario
 
     seen = set()
     for task in spec.tasks():
@@ -26,7 +26,7 @@ def validate(spec: SweepSpec) -> None:
             continue
         seen.add((task.controller, task.sim, task.settings))
         scenario_sets, option_sets = parse_sets(task.set_items())
-        scenario = load_scenario(task.scenario, scenario_sets)
+        scenario = plant_scenario(task.sim, load_scenario(task.scenario, scenario_sets))
         check_option_sets(option_sets)
         # building the plant checks what only it can (MuJoCo: dt against its timestep)
         make_simulator(task.sim, scenario, noise=task.noise,

@@ -40,7 +40,7 @@ def run_task(task: Task) -> dict[str, Any]:
     from tracking.controllers import make_controller
     from tracking.run import run
     from tracking.scenario import load_scenario
-    from tracking.sim import make_simulator
+    from tracking.sim import make_simulator, plant_scenario
 
     start = time.perf_counter()
     row: dict[str, Any] = {"task_id": task.task_id, "scenario": task.scenario}
@@ -48,7 +48,7 @@ def run_task(task: Task) -> dict[str, Any]:
     row.update(controller=task.controller, sim=task.sim, noise=task.noise, seed=task.seed)
     try:
         scenario_sets, option_sets = parse_sets(task.set_items())
-        scenario = load_scenario(task.scenario, scenario_sets)
+        scenario = plant_scenario(task.sim, load_scenario(task.scenario, scenario_sets))
         options = option_sets.get(task.controller)
         key = (task.controller, json.dumps(options, sort_keys=True, default=str),
                scenario.fingerprint())
