@@ -236,3 +236,54 @@ def test_model_files_compile_on_their_own_and_the_world_round_trips_to_xml():
     xml = build_spec(sc).to_xml()
     again = mujoco.MjModel.from_xml_string(xml)
     assert again.ngeom == build_model(sc).ngeom
+
+
+def test_injected_noise_pushes_the_robot_up_to_a_wall_never_into_it():
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
+    sim.reset(0)
+    plant = sim.plant
+    xmax = plant.arena.bounds[1]
+    with_gap = xmax - plant.footprint_radius - 0.02  # the bumper 2 cm from the wall x = xmax
+    plant.set_pose([with_gap, 0.0, 0.0])
+    sim.plant.finish()
+    sim.inject_pose_noise(np.array([0.1, 0.05, 0.3]))  # 10 cm towards the wall
+    assert plant.clearance() == pytest.approx(0.0, abs=1e-6)  # stopped where it meets it
+    x, y, th = sim.pose()
+    assert x == pytest.approx(with_gap + 0.02, abs=1e-6) and y == pytest.approx(0.01, abs=1e-6)
+    assert th == pytest.approx(0.3)  # the turn is free: the bumper is round
+    sim.inject_pose_noise(np.array([-0.1, 0.0, 0.0]))  # away from the wall: all of it
+    assert sim.pose()[0] == pytest.approx(with_gap + 0.02 - 0.1, abs=1e-9)
+    plant.set_pose([xmax - plant.footprint_radius + 0.004, 0.0, 0.0])  # 4 mm into the wall
+    sim.plant.finish()
+    sim.inject_pose_noise(np.array([0.05, 0.0, 0.0]))
+    assert plant.clearance() == pytest.approx(-0.004, abs=1e-6)  # no deeper
+
+
+def test_noisy_full_speed_driving_clearance_and_contact_agree():
+    """Every physics state of every step: the bumper's clearance (the footprint circle's,
+    the metric's) and MuJoCo's contacts tell the same story, and no state is deep in the
+    arena (only the soft contact's few millimetres)."""
+    sc = mujoco_scenario("lissajous", {"noise.sigma": [0.05, 0.05, 0.1],
+                                       "arena.bounds": [-1.5, 1.5, -1.5, 1.5],
+                                       "arena.obstacles": [[0.6, 0.6, 0.3]],
+                                       "robot.start": [0.0, 0.0, 0.0]})
+    sim = MujocoSimulator(sc, noise=True)
+    states: list[float] = []
+    sim.add_frame_hook(sim.model.opt.timestep, lambda s: states.append(s.plant.clearance()))
+    sim.reset(3)
+    rng = np.random.default_rng(0)
+    collisions, worst = 0, 0.0
+    for _ in range(150):
+        states.clear()
+        sim.step(np.array([1.0, rng.uniform(-1.0, 1.0)]))
+        end = sim.plant.clearance()
+        assert end == pytest.approx(float(sc.arena.clearance(sim.pose()[:2], sc.robot.radius)))
+        counted = states[:-1] + [end]  # the last hook sees the state before the noise
+        if min(counted) < -1e-3:
+            assert sim.collided
+        if sim.collided:
+            assert min(counted) <= 1e-3
+        collisions += sim.collided
+        worst = min(worst, *counted)
+    assert collisions > 20  # it drove into the walls and the obstacle often
+    assert worst > -0.01
