@@ -1,7 +1,7 @@
 """``tracking bench suite``: control steps per second of a dm_control suite environment
 driven by uniformly random actions, measured side by side with the bare MuJoCo plant
-(``MujocoSimulator.step``) on the same scenario, so the suite's own overhead (observation,
-reward, dm_env bookkeeping) shows."""
+(``MujocoSimulator.step``) on the same scenario from the same start with the same controls,
+so the suite's own overhead (observation, reward, dm_env bookkeeping) shows."""
 
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     suite_sps, plant_sps, steps = [], [], 0
     for episode in range(args.episodes):
         env.reset()
+        start = env.physics.pose()  # the plant replays the episode from the same start
         ts = None
         actions = []
         t0 = time.perf_counter()
@@ -61,6 +62,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         controls = [task.control_from_action(a) for a in actions]
         sim.reset(args.seed + episode)
+        sim.plant.set_pose(start)
+        sim.plant.finish()
         t0 = time.perf_counter()
         for u in controls:
             sim.step(u)

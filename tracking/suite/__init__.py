@@ -4,14 +4,17 @@
 from tracking import suite
 
 env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 0})
+spec = env.action_spec()
 time_step = env.reset()
 while not time_step.last():
-    time_step = env.step(policy(time_step.observation))
+    time_step = env.step(np.random.uniform(spec.minimum, spec.maximum))
 ```
 
 Domains are modules with a ``SUITE`` registry (``dm_control.utils.containers.TaggedTasks``);
 ``ALL_TASKS`` lists every ``(domain, task)`` pair, ``BENCHMARKING`` those tagged
-``benchmarking`` (actions normalised to [-1, 1]), as in ``dm_control.suite``.
+``benchmarking`` (actions normalised to [-1, 1]), ``REWARD_VIZ`` those that colour the
+robot by the reward, as in ``dm_control.suite``; dm_control's own ``suite_test.py`` passes
+with these in place of its suite's.
 :func:`rollout` drives an environment with one of the project's controllers.
 """
 
@@ -21,7 +24,7 @@ import collections
 from typing import Any
 
 from tracking.suite import diffdrive
-from tracking.suite.adapter import SuiteRollout, rollout
+from tracking.suite.adapter import EnvironmentSimulator, SuiteRollout, rollout
 
 _DOMAINS = {"diffdrive": diffdrive}
 
@@ -51,6 +54,8 @@ BENCHMARKING = _get_tasks("benchmarking")  # actions normalised to [-1, 1]
 NOISY = _get_tasks("noisy")  # the scenario's state noise on
 REPORT = _get_tasks("report")  # the report's problem (the lissajous scenario)
 EXTRA = tuple(sorted(set(ALL_TASKS) - set(BENCHMARKING)))
+NO_REWARD_VIZ = _get_tasks("no_reward_visualization")  # none: every task colours the robot
+REWARD_VIZ = tuple(sorted(set(ALL_TASKS) - set(NO_REWARD_VIZ)))
 # Domain name -> its task names.
 TASKS_BY_DOMAIN = _get_tasks_by_domain(ALL_TASKS)
 
@@ -62,7 +67,8 @@ def load(domain_name: str, task_name: str, task_kwargs: dict[str, Any] | None = 
     ``dm_control.rl.control.Environment``).
 
     ``task_kwargs``: the task factory's keyword arguments (``random``, ``time_limit``,
-    ``random_start``, ``preview_steps``, ``obstacle_count``; for ``scenario`` also
+    ``random_start`` (default True: a random initial state each episode; False: the
+    scenario's fixed start), ``preview_steps``, ``obstacle_count``; for ``scenario`` also
     ``scenario``, ``overrides``, ``noise``, ``normalised_actions``). ``environment_kwargs``:
     passed to the Environment (``flat_observation``, ``legacy_step``). ``visualize_reward``:
     colour the robot's shell by the reward in rendered frames."""
@@ -82,5 +88,6 @@ def load(domain_name: str, task_name: str, task_kwargs: dict[str, Any] | None = 
     return env
 
 
-__all__ = ["ALL_TASKS", "BENCHMARKING", "EXTRA", "NOISY", "REPORT", "TASKS_BY_DOMAIN",
-           "SuiteRollout", "load", "rollout"]
+__all__ = ["ALL_TASKS", "BENCHMARKING", "EXTRA", "NOISY", "NO_REWARD_VIZ", "REPORT",
+           "REWARD_VIZ", "TASKS_BY_DOMAIN", "EnvironmentSimulator", "SuiteRollout", "load",
+           "rollout"]

@@ -496,9 +496,21 @@ class Track(base.Task):
         """k: control steps taken in this episode; the robot is at state k."""
         return self._k
 
+    def _references(self, k: int, n: int) -> np.ndarray:
+        """Reference poses of steps k .. k+n-1, from a table sampled once per task (the
+        episode and its preview; beyond it, sampled on demand)."""
+        table = getattr(self, "_ref_table", None)
+        if table is None:
+            horizon = self.episode_steps if math.isfinite(self.episode_steps) else 1000
+            table = self._ref_table = self.scenario.reference.sample(
+                np.arange(int(horizon) + self.preview_steps + 1))
+        if k + n <= len(table):
+            return table[k:k + n]
+        return self.scenario.reference.sample(np.arange(k, k + n))
+
     def reference(self) -> np.ndarray:
         """(x, y, α) of the reference at the current step."""
-        return self.scenario.reference.sample([self._k])[0]
+        return self._references(self._k, 1)[0].copy()
 
     def error(self, physics: Physics) -> np.ndarray:
         """The error state e_k = (p − r_k, wrap(θ − α_k)), world frame (the report's)."""
@@ -513,7 +525,7 @@ class Track(base.Task):
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """See the module docstring; every array is new (no memory shared across steps)."""
         x, y, th = physics.pose()
-        refs = self.scenario.reference.sample(np.arange(self._k, self._k + self.preview_steps + 1))
+        refs = self._references(self._k, self.preview_steps + 1)
         obs = collections.OrderedDict()
         obs["pose"] = np.array([x, y, math.cos(th), math.sin(th)])
         heading = wrap_angle(th - refs[0, 2])
