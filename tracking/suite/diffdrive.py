@@ -58,16 +58,20 @@ from __future__ import annotations
 
 import collections
 import math
+import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-# isort: off
-import tracking._mujoco  # noqa: F401 - sets MUJOCO_GL (egl) before dm_control reads it
-from dm_control import mujoco
-# isort: on
-import xml.etree.ElementTree as ET
+from tracking._mujoco import GLError, gl_help  # chooses MUJOCO_GL before dm_control reads it
+
+try:
+    from dm_control import mujoco
+except ImportError as _exc:
+    if _exc.name is not None:  # a missing module, not dm_control's GL backend failing
+        raise
+    raise GLError(gl_help(f"dm_control: {_exc}")) from None
 
 from dm_control.rl import control
 from dm_control.suite import base, common
@@ -244,6 +248,13 @@ class Physics(mujoco.Physics):
         physics = cls.from_model(MjModel(dress(build_spec(scenario)).compile()))
         physics._dt = scenario.dt
         return physics
+
+    def _make_rendering_contexts(self):
+        """dm_control's GL context, a failure to make one being the one-line GL error."""
+        try:
+            return super()._make_rendering_contexts()
+        except Exception as exc:  # EGL/OSMesa failures surface as many exception types
+            raise GLError(gl_help(f"{type(exc).__name__}: {exc}")) from None
 
     def plant(self) -> MujocoPlant:
         """The plant on this physics' model and data (rebuilt if either was replaced)."""
