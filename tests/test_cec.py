@@ -20,7 +20,7 @@ from tracking.run import run
 from tracking.scenario import load_scenario
 from tracking.sim.kinematic import KinematicSimulator
 
-# The report's table (SPEC.md), noise off, T = 10: (γ, q, Q, R, printed "final error").
+# The report's table, noise off, T = 10: (γ, q, Q, R, printed "final error").
 REPORT_TABLE = [
     (1.0, 1.0, 1.0, 1.0, 132.24),
     (0.9, 1.0, 1.0, 1.0, 111.27),

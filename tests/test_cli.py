@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-SPEC_METRICS = {"tracking_error", "seed_error", "position_rmse", "max_position_error",
+DOCUMENTED_METRICS = {"tracking_error", "seed_error", "position_rmse", "max_position_error",
                 "heading_rmse", "min_clearance", "collisions", "cost", "step_time_ms",
                 "solver_failures"}
 
@@ -27,7 +27,7 @@ def test_run_writes_the_result_file_of_the_spec(cli, tmp_path):
                                                                    "kinematic")
     assert data["noise"] is False and data["steps"] == 240
     m = data["metrics"]
-    assert SPEC_METRICS <= set(m)
+    assert DOCUMENTED_METRICS <= set(m)
     assert set(m["step_time_ms"]) == {"mean", "median", "p99", "max"}
     assert isinstance(m["collisions"], int) and isinstance(m["solver_failures"], int)
     assert m["tracking_error"] == pytest.approx(278.2, rel=0.01)

@@ -1,4 +1,4 @@
-"""Every metric of SPEC.md on hand-made trajectories."""
+"""Every metric of docs/metrics.md on hand-made trajectories."""
 
 import math
 

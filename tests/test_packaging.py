@@ -63,3 +63,24 @@ def test_layers_point_down_nothing_below_the_cli_imports_it():
                          text=True, timeout=60, cwd=ROOT,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert out.returncode == 0 and "run" in out.stdout and "bench" in out.stdout, out.stderr
+
+
+def test_the_docs_are_in_the_repository_and_nothing_refers_outside_it():
+    import re
+
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                             check=True).stdout.split()
+    outside = "SPEC" + ".md"  # the developers' page, which users of the repository lack
+    for name in tracked:
+        path = ROOT / name
+        if path.suffix in {".py", ".md", ".toml", ".xml", ".txt", ".cfg", ""} and path.is_file():
+            text = path.read_text(errors="replace")
+            assert outside not in text, name
+    for page in ("README.md", "scenarios.md", "metrics.md", "cli.md", "result-file.md"):
+        assert f"docs/{page}" in tracked
+    readme = (ROOT / "README.md").read_text()
+    assert "(docs/README.md)" in readme
+    for md in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for link in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", md.read_text()):
+            if not link.startswith(("http://", "https://")):
+                assert (md.parent / link).exists(), f"{md.name}: {link}"

@@ -1,4 +1,4 @@
-"""The metrics of one run (SPEC.md), computed from its arrays."""
+"""The metrics of one run (docs/metrics.md), computed from its arrays."""
 
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ def compute_metrics(
     collided: np.ndarray,
     solver_failures: int = 0,
 ) -> dict[str, Any]:
-    """Every metric of SPEC.md. ``states``/``refs`` have K+1 rows (k = 0..K), ``controls``,
+    """Every metric of docs/metrics.md. ``states``/``refs`` have K+1 rows (k = 0..K), ``controls``,
     ``step_times_s`` and ``collided`` K rows (``collided[k]``: the step into state k+1)."""
     pos, head = tracking_errors(states[1:], refs[1:])
     clear = scenario.arena.clearance(states[1:, :2], scenario.robot.radius)

@@ -46,7 +46,7 @@ class RunResult:
         return len(self.controls)
 
     def to_json(self) -> dict[str, Any]:
-        """The result file of SPEC.md."""
+        """The result file (docs/result-file.md)."""
         return {
             "scenario": self.scenario.name,
             "controller": self.controller,

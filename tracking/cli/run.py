@@ -24,7 +24,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed, default=0, help="seed of the motion noise (default: 0)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
-    p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
+    p.add_argument("--json", metavar="PATH",
+                   help="write the result file (docs/result-file.md) here")
     p.add_argument("--plot", metavar="PATH", help="write a figure of the run (PNG, PDF, SVG)")
     p.add_argument("--video", metavar="PATH", help="write an MP4 of the run, rendered offscreen "
                    "in MuJoCo (options: --set video.camera=top|overview|follow, video.width, "
