@@ -287,3 +287,16 @@ def test_noisy_full_speed_driving_clearance_and_contact_agree():
         worst = min(worst, *counted)
     assert collisions > 20  # it drove into the walls and the obstacle often
     assert worst > -0.01
+
+
+def test_injected_noise_stops_at_an_obstacle_on_its_path():
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.05, 0.3]]})
+    sim = MujocoSimulator(sc, noise=False)
+    sim.reset(0)
+    plant = sim.plant
+    sim.inject_pose_noise(np.array([0.9, 0.0, 0.0]))  # through the obstacle's side
+    assert plant.clearance() == pytest.approx(0.0, abs=1e-6)
+    x, y, _ = sim.pose()
+    assert y == pytest.approx(0.0, abs=1e-9) and x < 1.0 - 0.3
+    assert np.hypot(x - 1.0, y - 0.05) == pytest.approx(0.3 + plant.footprint_radius, abs=1e-6)

@@ -64,10 +64,6 @@ from tracking.world import (
     yaw_quat,
 )
 
-# Injected displacements are checked against the arena every this many metres of their path.
-_PATH_STEP = 0.02
-_BISECTIONS = 30
-
 
 def yaw_of(quat: np.ndarray) -> float:
     """Heading (rotation about world z) of a unit quaternion (w, x, y, z), wrapped."""
@@ -160,6 +156,7 @@ class MujocoPlant:
         self.arena_geom = self.geoms.obstacle_mask(model)
         self.wheels = WheelGeometry.from_model(model)
         self.arena = arena_of(model, self.geoms)
+        self.obstacles = np.array(self.arena.obstacles, dtype=float).reshape(-1, 3)  # cx, cy, r
         self.footprint_radius = footprint_radius(model)
         self._base_body = model.body(BASE_BODY).id
         self._wheel_dofs = [int(model.jnt_dofadr[model.joint(j).id]) for j in WHEEL_JOINTS]
@@ -247,23 +244,31 @@ class MujocoPlant:
 
     def _free_fraction(self, p0: np.ndarray, d: np.ndarray) -> float:
         """The largest s in [0, 1] such that the bumper moved along p0 + [0, s]·d never gets
-        closer than min(0, its clearance at p0) to the arena."""
-        clear = self.arena.clearance
+        closer than min(0, its clearance at p0) to the arena: the first s at which the
+        path meets a wall (a linear condition) or an obstacle (a quadratic one)."""
         r = self.footprint_radius
-        floor = min(0.0, float(clear(p0, r)))
-        n = max(1, math.ceil(float(np.hypot(d[0], d[1])) / _PATH_STEP))
-        s = np.arange(1, n + 1) / n
-        blocked = np.flatnonzero(clear(p0 + s[:, None] * d, r) < floor)
-        if blocked.size == 0:
-            return 1.0
-        lo, hi = (s[blocked[0] - 1] if blocked[0] else 0.0), s[blocked[0]]
-        for _ in range(_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            if clear(p0 + mid * d, r) >= floor:
-                lo = mid
-            else:
-                hi = mid
-        return float(lo)
+        floor = min(0.0, float(self.arena.clearance(p0, r)))
+        xmin, xmax, ymin, ymax = self.arena.bounds
+        limit = 1.0
+        # walls: p0 + s·d stays within [min + r + floor, max - r - floor] on each axis
+        for x0, dx, lo, hi in ((p0[0], d[0], xmin, xmax), (p0[1], d[1], ymin, ymax)):
+            if dx < 0.0:
+                limit = min(limit, (x0 - lo - r - floor) / -dx)
+            elif dx > 0.0:
+                limit = min(limit, (hi - r - floor - x0) / dx)
+        # obstacles: |p0 + s·d - c| >= R + r + floor; the path enters at the smaller root
+        dd = float(d @ d)
+        if self.arena.obstacles and dd > 0.0:
+            obs = np.asarray(self.arena.obstacles, dtype=float)
+            m = p0 - obs[:, :2]
+            rho = obs[:, 2] + r + floor
+            b = m @ d
+            disc = b * b - dd * (np.einsum("ij,ij->i", m, m) - rho * rho)
+            hit = (disc > 0.0) & (b < 0.0)  # the line crosses the circle, ahead of p0
+            if hit.any():
+                enter = (-b[hit] - np.sqrt(disc[hit])) / dd
+                limit = min(limit, float(enter.min()))
+        return max(0.0, min(1.0, limit))
 
     # ------------------------------------------------------------------ readings
 

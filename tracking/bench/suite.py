@@ -6,6 +6,7 @@ so the suite's own overhead (observation, reward, dm_env bookkeeping) shows."""
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 
 import numpy as np
@@ -45,32 +46,34 @@ def cmd_bench(args: argparse.Namespace) -> int:
     rng = np.random.RandomState(args.seed)
     sim = MujocoSimulator(task.scenario, noise=task.noise)
 
+    # Side by side, step by step: each control step of the suite, then the same control on
+    # the bare plant (from the same start), so both see the machine's load alike.
     suite_sps, plant_sps, steps = [], [], 0
+    clock = time.perf_counter
     for episode in range(args.episodes):
         env.reset()
-        start = env.physics.pose()  # the plant replays the episode from the same start
-        ts = None
-        actions = []
-        t0 = time.perf_counter()
+        sim.reset(args.seed + episode)
+        sim.plant.set_pose(env.physics.pose())
+        sim.plant.finish()
+        sim.rng = copy.deepcopy(task.noise_rng)  # the same noise: the same trajectory, bit for bit
+        ts, steps, suite_s, plant_s = None, 0, 0.0, 0.0
         while ts is None or not ts.last():
             a = rng.uniform(spec.minimum, spec.maximum)
-            actions.append(a)
+            u = task.control_from_action(a)
+            t0 = clock()
             ts = env.step(a)
-        wall = time.perf_counter() - t0
-        steps = len(actions)
-        suite_sps.append(steps / wall)
-
-        controls = [task.control_from_action(a) for a in actions]
-        sim.reset(args.seed + episode)
-        sim.plant.set_pose(start)
-        sim.plant.finish()
-        t0 = time.perf_counter()
-        for u in controls:
+            t1 = clock()
             sim.step(u)
-        plant_sps.append(steps / (time.perf_counter() - t0))
+            plant_s += clock() - t1
+            suite_s += t1 - t0
+            steps += 1
+        suite_sps.append(steps / suite_s)
+        plant_sps.append(steps / plant_s)
     sim.close()
 
     sps, plant = float(np.median(suite_sps)), float(np.median(plant_sps))
+    ratios = [a / b for a, b in zip(suite_sps, plant_sps, strict=True)]
+    ratio = float(np.median(ratios))
     dt = task.scenario.dt
     figures = {
         "task": args.task, "episodes": args.episodes, "steps_per_episode": steps,
@@ -80,11 +83,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "plant_steps_per_s": plant, "plant_steps_per_s_all": plant_sps,
         "suite_ms_per_step": 1e3 / sps, "overhead_ms_per_step": 1e3 / sps - 1e3 / plant,
         "real_time_factor": sps * dt,
+        "suite_over_plant": ratio, "suite_over_plant_all": ratios,
     }
     print(f"Suite diffdrive/{args.task}, random actions, {args.episodes} episodes of "
           f"{steps} steps: median {sps:.0f} control steps/s ({1e3 / sps:.2f} ms a step, "
           f"{sps * dt:.0f}x real time)")
-    print(f"Bare MuJoCo plant, same controls: median {plant:.0f} steps/s; suite overhead "
+    print(f"Bare MuJoCo plant, same controls and noise, timed step by step alongside: median "
+          f"{plant:.0f} steps/s; suite/plant {ratio:.3f} (median of the episodes); overhead "
           f"{1e3 / sps - 1e3 / plant:.3f} ms a step (observation, reward, dm_env)")
     if args.json:
         write_json_atomic(args.json, figures)

@@ -57,6 +57,7 @@ dm_control's suite.
 from __future__ import annotations
 
 import collections
+import copy
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -229,6 +230,22 @@ def _asset(spec: mj.MjSpec, el: ET.Element) -> None:
         mat.reflectance = float(el.get("reflectance", "0"))
 
 
+_WORLDS: dict[tuple[str, str], mj.MjModel] = {}  # compiled worlds by scenario, kept a few
+_WORLDS_KEPT = 16
+
+
+def _compiled_world(scenario: Scenario) -> mj.MjModel:
+    """A new copy of the scenario's dressed world, compiled once per scenario (compiling,
+    the skybox's texture above all, is most of an environment's making)."""
+    key = (scenario.name, scenario.fingerprint())
+    model = _WORLDS.get(key)
+    if model is None:
+        if len(_WORLDS) >= _WORLDS_KEPT:
+            _WORLDS.pop(next(iter(_WORLDS)))
+        model = _WORLDS[key] = dress(build_spec(scenario)).compile()
+    return copy.copy(model)
+
+
 class Physics(mujoco.Physics):
     """Physics of the ``diffdrive`` domain: a view of the MuJoCo plant (:meth:`plant`, a
     :class:`tracking.mujoco_plant.MujocoPlant` on this physics' model and data) with named
@@ -245,7 +262,7 @@ class Physics(mujoco.Physics):
         once and wrapped as it is: no XML round trip, no second copy of the model."""
         from dm_control.mujoco.wrapper import MjModel
 
-        physics = cls.from_model(MjModel(dress(build_spec(scenario)).compile()))
+        physics = cls.from_model(MjModel(_compiled_world(scenario)))
         physics._dt = scenario.dt
         return physics
 
@@ -335,29 +352,25 @@ class Physics(mujoco.Physics):
         """The smallest of :meth:`clearances` [m]."""
         return float(self.clearances(radius).min())
 
-    def obstacle_vectors(self) -> np.ndarray:
-        """(n_obstacles, 2): world-frame vectors [m] from the tracked point to the nearest
-        point of each obstacle's rim."""
-        obstacles = np.array(self.arena().obstacles, dtype=float).reshape(-1, 3)
-        to_centre = obstacles[:, :2] - self.pose()[:2]
-        dist = np.linalg.norm(to_centre, axis=1, keepdims=True)
+    def obstacle_vectors(self, position=None) -> np.ndarray:
+        """(n_obstacles, 2): world-frame vectors [m] from the tracked point (or
+        ``position``) to the nearest point of each obstacle's rim."""
+        plant = self.plant()
+        p = plant.pose()[:2] if position is None else position
+        obstacles = plant.obstacles
+        to_centre = obstacles[:, :2] - p
+        dist = np.sqrt(np.einsum("ij,ij->i", to_centre, to_centre))[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
             scale = np.where(dist > 0, (dist - obstacles[:, 2:3]) / dist, 0.0)
         return to_centre * scale
 
-    def wall_vectors(self) -> np.ndarray:
-        """(4, 2): world-frame vectors [m] from the tracked point to the nearest point of
-        the walls at xmin, xmax, ymin, ymax."""
-        x, y = self.pose()[:2]
-        xmin, xmax, ymin, ymax = self.arena().bounds
+    def wall_vectors(self, position=None) -> np.ndarray:
+        """(4, 2): world-frame vectors [m] from the tracked point (or ``position``) to the
+        nearest point of the walls at xmin, xmax, ymin, ymax."""
+        plant = self.plant()
+        x, y = plant.pose()[:2] if position is None else position
+        xmin, xmax, ymin, ymax = plant.arena.bounds
         return np.array([[xmin - x, 0.0], [xmax - x, 0.0], [0.0, ymin - y], [0.0, ymax - y]])
-
-
-def _to_robot_frame(vectors: np.ndarray, theta: float) -> np.ndarray:
-    """Rotate world-frame vectors (..., 2) into the frame of a robot heading ``theta``."""
-    c, s = math.cos(theta), math.sin(theta)
-    x, y = vectors[..., 0], vectors[..., 1]
-    return np.stack([c * x + s * y, -s * x + c * y], axis=-1)
 
 
 # --------------------------------------------------------------------------- the task
@@ -524,9 +537,14 @@ class Track(base.Task):
         return self._references(self._k, 1)[0].copy()
 
     def error(self, physics: Physics) -> np.ndarray:
-        """The error state e_k = (p − r_k, wrap(θ − α_k)), world frame (the report's)."""
-        pose, ref = physics.pose(), self.reference()
-        return error_state(pose, ref)
+        """The error state e_k = (p − r_k, wrap(θ − α_k)), world frame (the report's);
+        computed once per step and pose (reward, observation and stage cost share it)."""
+        plant = physics.plant()
+        key = (self._k, plant.data.qpos[plant.qpos_adr:plant.qpos_adr + 7].tobytes())
+        cached = getattr(self, "_error_cache", None)
+        if cached is None or cached[0] != key:
+            cached = self._error_cache = (key, error_state(plant.pose(), self.reference()))
+        return cached[1].copy()
 
     def tracking_error(self, physics: Physics) -> float:
         """‖p − r_k‖ + |wrap(θ − α_k)|: this step's term of the ``tracking_error`` metric."""
@@ -535,23 +553,25 @@ class Track(base.Task):
 
     def get_observation(self, physics: Physics) -> collections.OrderedDict:
         """See the module docstring; every array is new (no memory shared across steps)."""
-        x, y, th = physics.pose()
+        x, y, th = pose = physics.pose()
         refs = self._references(self._k, self.preview_steps + 1)
+        c, s = math.cos(th), math.sin(th)
+        to_robot = np.array([[c, -s], [s, c]])  # world-frame row vectors @ this: robot frame
+        p = pose[:2]
         obs = collections.OrderedDict()
-        obs["pose"] = np.array([x, y, math.cos(th), math.sin(th)])
+        obs["pose"] = np.array([x, y, c, s])
         heading = wrap_angle(th - refs[0, 2])
-        obs["error"] = np.concatenate([
-            _to_robot_frame(np.array([x - refs[0, 0], y - refs[0, 1]]), th),
-            [math.cos(heading), math.sin(heading)]])
-        ahead = refs[1:]
-        turn = ahead[:, 2] - th
-        obs["preview"] = np.column_stack([
-            _to_robot_frame(ahead[:, :2] - np.array([x, y]), th), np.cos(turn), np.sin(turn)])
-        vectors = physics.obstacle_vectors()
-        nearest = np.argsort(np.linalg.norm(vectors, axis=1), kind="stable")
-        obs["obstacles"] = _to_robot_frame(vectors[nearest[:self.obstacle_count]], th).reshape(
-            -1, 2)
-        obs["walls"] = _to_robot_frame(physics.wall_vectors(), th)
+        ex, ey = (p - refs[0, :2]) @ to_robot
+        obs["error"] = np.array([ex, ey, math.cos(heading), math.sin(heading)])
+        turn = refs[1:, 2] - th
+        preview = np.empty((len(refs) - 1, 4))
+        preview[:, :2] = (refs[1:, :2] - p) @ to_robot
+        preview[:, 2], preview[:, 3] = np.cos(turn), np.sin(turn)
+        obs["preview"] = preview
+        vectors = physics.obstacle_vectors(p)
+        nearest = np.argsort(np.einsum("ij,ij->i", vectors, vectors), kind="stable")
+        obs["obstacles"] = vectors[nearest[:self.obstacle_count]] @ to_robot
+        obs["walls"] = physics.wall_vectors(p) @ to_robot
         obs["wheel_speeds"] = physics.wheel_speeds()
         return obs
 
