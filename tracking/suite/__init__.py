@@ -1,6 +1,8 @@
 """The tracking problem as a dm_control task suite.
 
 ```python
+import numpy as np
+
 from tracking import suite
 
 env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 0})
