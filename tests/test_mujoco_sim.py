@@ -7,7 +7,7 @@ import pytest
 from tracking._mujoco import mujoco
 from tracking.errors import OptionError
 from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.sim import make_simulator, plant_scenario
 from tracking.sim.mujoco_sim import MujocoOptions, MujocoSimulator
 from tracking.world import (
     OBSTACLE_HEIGHT,
@@ -19,6 +19,11 @@ from tracking.world import (
 )
 
 OPEN = {"robot.start": [-1.0, -1.0, 0.0], "arena.obstacles": []}
+
+
+def mujoco_scenario(name, overrides=None):
+    """A scenario as the MuJoCo plant sees it (the explicit step callers take)."""
+    return plant_scenario("mujoco", load_scenario(name, overrides))
 
 
 def test_random_wheel_commands_for_ten_seconds_leave_no_warning():
@@ -54,7 +59,7 @@ def _within_five_percent(twist, cmd):
 
 @pytest.mark.parametrize("cmd", [(0.5, 0.0), (1.0, 1.0), (0.3, -0.8), (0.0, 1.0), (1.0, 0.0)])
 def test_command_from_rest_is_reached_within_5_percent_in_one_step(cmd):
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     sim.step(np.array(cmd))
     twist = sim.twist()
@@ -62,7 +67,7 @@ def test_command_from_rest_is_reached_within_5_percent_in_one_step(cmd):
 
 
 def test_chained_commands_are_each_reached_within_5_percent():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     for cmd in CHAINED:
         sim.step(np.array(cmd))
@@ -71,7 +76,7 @@ def test_chained_commands_are_each_reached_within_5_percent():
 
 
 def test_noise_injection_increments_have_zero_mean_and_sigma_spread():
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": []})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0], "arena.obstacles": []})
     sim = MujocoSimulator(sc, noise=True)
     n = 600
     states = [sim.reset(3)]
@@ -86,7 +91,7 @@ def test_noise_injection_increments_have_zero_mean_and_sigma_spread():
 
 
 def test_noise_off_leaves_a_standing_robot_still():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     start = sim.reset(0)
     for _ in range(10):
         state = sim.step(np.zeros(2))
@@ -94,7 +99,7 @@ def test_noise_off_leaves_a_standing_robot_still():
 
 
 def test_one_seed_gives_one_run_bit_for_bit():
-    sc = load_scenario("lissajous")
+    sc = mujoco_scenario("lissajous")
 
     def trajectory(seed):
         sim = MujocoSimulator(sc, noise=True)
@@ -109,7 +114,7 @@ def test_one_seed_gives_one_run_bit_for_bit():
 
 
 def test_reset_restarts_the_same_run():
-    sim = MujocoSimulator(load_scenario("lissajous"), noise=True)
+    sim = MujocoSimulator(mujoco_scenario("lissajous"), noise=True)
     runs = []
     for _ in range(2):
         out = [sim.reset(1)]
@@ -147,22 +152,22 @@ def test_walls_have_their_inner_faces_on_the_bounds():
 
 
 def test_driving_straight_into_an_obstacle_counts_collisions():
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
-                                     "arena.obstacles": [[1.0, 0.0, 0.3]]})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.0, 0.3]]})
     sim = MujocoSimulator(sc, noise=False)
     sim.reset(0)
     hits = []
     for _ in range(8):
         sim.step(np.array([0.5, 0.0]))
         hits.append(sim.collided)
-    # 0.7 m to the obstacle's face minus the 0.098 m footprint: contact in step 3.
+    # 0.7 m to the obstacle's face minus the 0.1 m bumper: contact in step 3.
     assert not any(hits[:2])
     assert sum(hits) >= 4
     assert sim.pose()[0] < 1.0 - 0.3  # the cylinder stopped it
 
 
 def test_a_free_path_counts_no_collision():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     sim.reset(0)
     for _ in range(8):
         sim.step(np.array([0.5, 0.0]))
@@ -173,9 +178,9 @@ def test_run_loop_counts_mujoco_collisions():
     from tracking.controllers import make_controller
     from tracking.run import run
 
-    sc = load_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
-                                     "arena.obstacles": [[1.0, 0.0, 0.3]],
-                                     "time.duration": 5.0})
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.0, 0.3]],
+                                       "time.duration": 5.0})
     sim = make_simulator("mujoco", sc, noise=False)
 
     class Straight(type(make_controller("baseline"))):
@@ -192,20 +197,20 @@ def test_footprint_radius_bounds_the_collision_geoms_and_is_small():
     wheel = model.geom("left_wheel_collision")
     assert r >= abs(model.body("left_wheel").pos[1]) + wheel.size[0] - 1e-12
     assert 0.05 < r <= 0.1
-    assert MujocoSimulator(load_scenario("lissajous")).footprint_radius == r
+    assert MujocoSimulator(mujoco_scenario("lissajous")).footprint_radius == r
 
 
 def test_timestep_option_must_divide_the_control_period():
     with pytest.raises(OptionError, match="mujoco.timestep"):
-        MujocoSimulator(load_scenario("lissajous"), options=MujocoOptions(timestep=0.003))
+        MujocoSimulator(mujoco_scenario("lissajous"), options=MujocoOptions(timestep=0.003))
     with pytest.raises(OptionError):
-        make_simulator("mujoco", load_scenario("lissajous"), options={"timestep": -1.0})
-    sim = make_simulator("mujoco", load_scenario("lissajous"), options={"timestep": 0.0025})
+        make_simulator("mujoco", mujoco_scenario("lissajous"), options={"timestep": -1.0})
+    sim = make_simulator("mujoco", mujoco_scenario("lissajous"), options={"timestep": 0.0025})
     assert sim.substeps == 200
 
 
 def test_frame_hook_is_called_at_its_period():
-    sim = MujocoSimulator(load_scenario("lissajous", OPEN), noise=False)
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
     times = []
     sim.add_frame_hook(0.2, lambda s: times.append(s.data.time))
     sim.reset(0)
@@ -231,3 +236,67 @@ def test_model_files_compile_on_their_own_and_the_world_round_trips_to_xml():
     xml = build_spec(sc).to_xml()
     again = mujoco.MjModel.from_xml_string(xml)
     assert again.ngeom == build_model(sc).ngeom
+
+
+def test_injected_noise_pushes_the_robot_up_to_a_wall_never_into_it():
+    sim = MujocoSimulator(mujoco_scenario("lissajous", OPEN), noise=False)
+    sim.reset(0)
+    plant = sim.plant
+    xmax = plant.arena.bounds[1]
+    with_gap = xmax - plant.footprint_radius - 0.02  # the bumper 2 cm from the wall x = xmax
+    plant.set_pose([with_gap, 0.0, 0.0])
+    sim.plant.finish()
+    sim.inject_pose_noise(np.array([0.1, 0.05, 0.3]))  # 10 cm towards the wall
+    assert plant.clearance() == pytest.approx(0.0, abs=1e-6)  # stopped where it meets it
+    x, y, th = sim.pose()
+    assert x == pytest.approx(with_gap + 0.02, abs=1e-6) and y == pytest.approx(0.01, abs=1e-6)
+    assert th == pytest.approx(0.3)  # the turn is free: the bumper is round
+    sim.inject_pose_noise(np.array([-0.1, 0.0, 0.0]))  # away from the wall: all of it
+    assert sim.pose()[0] == pytest.approx(with_gap + 0.02 - 0.1, abs=1e-9)
+    plant.set_pose([xmax - plant.footprint_radius + 0.004, 0.0, 0.0])  # 4 mm into the wall
+    sim.plant.finish()
+    sim.inject_pose_noise(np.array([0.05, 0.0, 0.0]))
+    assert plant.clearance() == pytest.approx(-0.004, abs=1e-6)  # no deeper
+
+
+def test_noisy_full_speed_driving_clearance_and_contact_agree():
+    """Every physics state of every step: the bumper's clearance (the footprint circle's,
+    the metric's) and MuJoCo's contacts tell the same story, and no state is deep in the
+    arena (only the soft contact's few millimetres)."""
+    sc = mujoco_scenario("lissajous", {"noise.sigma": [0.05, 0.05, 0.1],
+                                       "arena.bounds": [-1.5, 1.5, -1.5, 1.5],
+                                       "arena.obstacles": [[0.6, 0.6, 0.3]],
+                                       "robot.start": [0.0, 0.0, 0.0]})
+    sim = MujocoSimulator(sc, noise=True)
+    states: list[float] = []
+    sim.add_frame_hook(sim.model.opt.timestep, lambda s: states.append(s.plant.clearance()))
+    sim.reset(3)
+    rng = np.random.default_rng(0)
+    collisions, worst = 0, 0.0
+    for _ in range(150):
+        states.clear()
+        sim.step(np.array([1.0, rng.uniform(-1.0, 1.0)]))
+        end = sim.plant.clearance()
+        assert end == pytest.approx(float(sc.arena.clearance(sim.pose()[:2], sc.robot.radius)))
+        counted = states[:-1] + [end]  # the last hook sees the state before the noise
+        if min(counted) < -1e-3:
+            assert sim.collided
+        if sim.collided:
+            assert min(counted) <= 1e-3
+        collisions += sim.collided
+        worst = min(worst, *counted)
+    assert collisions > 20  # it drove into the walls and the obstacle often
+    assert worst > -0.01
+
+
+def test_injected_noise_stops_at_an_obstacle_on_its_path():
+    sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
+                                       "arena.obstacles": [[1.0, 0.05, 0.3]]})
+    sim = MujocoSimulator(sc, noise=False)
+    sim.reset(0)
+    plant = sim.plant
+    sim.inject_pose_noise(np.array([0.9, 0.0, 0.0]))  # through the obstacle's side
+    assert plant.clearance() == pytest.approx(0.0, abs=1e-6)
+    x, y, _ = sim.pose()
+    assert y == pytest.approx(0.0, abs=1e-9) and x < 1.0 - 0.3
+    assert np.hypot(x - 1.0, y - 0.05) == pytest.approx(0.3 + plant.footprint_radius, abs=1e-6)

@@ -26,7 +26,8 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     wheel = next(tmp_path.glob("tracking-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for f in ("tracking/models/scene.xml", "tracking/models/diffdrive.xml",
-              "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml"):
+              "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml",
+              "tracking/cli/__init__.py", "tracking/cli/run.py", "tracking/arguments.py"):
         assert f in names
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
@@ -38,3 +39,48 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     assert out.returncode == 0, out.stderr
     models_dir, ngeom = out.stdout.split()
     assert Path(models_dir) == site / "tracking" / "models" and int(ngeom) > 6
+
+
+def test_layers_point_down_nothing_below_the_cli_imports_it():
+    """library <- bench <- CLI: only the command line's own package and ``__main__`` import
+    ``tracking.cli``; the console script and ``python -m tracking`` reach it."""
+    import ast
+
+    offenders = []
+    for path in sorted((ROOT / "tracking").rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if rel.parts[:2] == ("tracking", "cli") or rel == Path("tracking/__main__.py"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{rel}: {n}" for n in names if n == "tracking.cli"
+                          or n.startswith(("tracking.cli.", "tracking.cli_"))]
+    assert offenders == []
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"tracking": "tracking.cli:main"}
+    out = subprocess.run([sys.executable, "-m", "tracking", "--help"], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert out.returncode == 0 and "run" in out.stdout and "bench" in out.stdout, out.stderr
+
+
+def test_the_docs_are_in_the_repository_and_nothing_refers_outside_it():
+    import re
+
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True,
+                             check=True).stdout.split()
+    outside = "SPEC" + ".md"  # the developers' page, which users of the repository lack
+    for name in tracked:
+        path = ROOT / name
+        if path.suffix in {".py", ".md", ".toml", ".xml", ".txt", ".cfg", ""} and path.is_file():
+            text = path.read_text(errors="replace")
+            assert outside not in text, name
+    for page in ("README.md", "scenarios.md", "metrics.md", "cli.md", "result-file.md"):
+        assert f"docs/{page}" in tracked
+    readme = (ROOT / "README.md").read_text()
+    assert "(docs/README.md)" in readme
+    for md in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for link in re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", md.read_text()):
+            if not link.startswith(("http://", "https://")):
+                assert (md.parent / link).exists(), f"{md.name}: {link}"

@@ -15,6 +15,8 @@ also an ``OSError``.
 
 from __future__ import annotations
 
+import json
+import logging
 import math
 import os
 import re
@@ -194,3 +196,44 @@ def nulled_non_finite(data: Any, where: str = "") -> tuple[Any, list[str]]:
         return obj
 
     return walk(data, where), found
+
+
+def check_outputs(paths: dict[str, str | None], force: bool) -> None:
+    """Before any work: refuse to overwrite a user's existing file without ``--force``, to
+    write two outputs to one path, or to write where no file can be made. A missing folder
+    is created, with a message saying so; ``-`` (stdout), a
+    character device or a FIFO is written in place (see :mod:`tracking.files`)."""
+    seen: dict[str, str] = {}
+    for flag, path in paths.items():
+        if path is None:
+            continue
+        p = Path(path)
+        key = "stdout" if path == STDOUT else str(p.resolve())
+        if key in seen:
+            raise UserError(f"{flag} {path}: the same file as {seen[key]}")
+        seen[key] = flag
+        if path != STDOUT and not in_place(path):
+            if p.is_dir():
+                raise UserError(f"{flag} {path}: is a directory")
+            if p.exists() and not force:
+                raise UserError(f"{flag} {path}: file exists (pass --force to overwrite)")
+            folder = p.resolve().parent
+            if not folder.exists():
+                try:
+                    folder.mkdir(parents=True)
+                except OSError as exc:
+                    raise UserError(f"{flag} {path}: cannot create the folder {folder}: "
+                                    f"{exc.strerror or exc}") from None
+                logging.getLogger("tracking").info(f"created the folder {folder} for {flag}")
+        problem = output_problem(path)
+        if problem:
+            raise UserError(f"{flag} {path}: {problem}")
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write strict JSON (a non-finite number becomes null) through a temporary file and
+    a rename: never a half-written result."""
+    data, _ = nulled_non_finite(data)
+    with atomic_output(path) as fh:
+        json.dump(data, fh, indent=2, allow_nan=False)
+        fh.write("\n")

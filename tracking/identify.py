@@ -195,10 +195,12 @@ def identification_scenario(scenario=None):
 
 
 def _plant(scenario, scene_xml, timestep):
+    from tracking.mujoco_plant import plant_scenario
     from tracking.sim.mujoco_sim import MujocoOptions, MujocoSimulator
     from tracking.world import SCENE_XML
 
-    return MujocoSimulator(scenario, noise=False, options=MujocoOptions(timestep=timestep),
+    return MujocoSimulator(plant_scenario(scenario), noise=False,
+                           options=MujocoOptions(timestep=timestep),
                            scene_xml=SCENE_XML if scene_xml is None else scene_xml)
 
 

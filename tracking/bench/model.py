@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracking.cli import check_outputs, write_json_atomic
+from tracking.files import check_outputs, write_json_atomic
 
 FIELDS = ("one_step_position_rms_m", "one_step_heading_rms_rad", "horizon_position_rms_m",
           "horizon_heading_rms_rad")

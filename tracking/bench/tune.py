@@ -41,7 +41,7 @@ def register(sub) -> None:
 def cmd(args: argparse.Namespace) -> int:
     from optuna.trial import TrialState
 
-    from tracking.cli import check_outputs, write_json_atomic
+    from tracking.files import check_outputs, write_json_atomic
     from tracking.sweep import parse_seeds, read_rows
     from tracking.tune import TuneSpec, parse_space, run_study
 

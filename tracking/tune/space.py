@@ -113,7 +113,7 @@ def _number(item: str, text: str) -> float:
 
 def _check_key(item: str, key: str) -> bool:
     """Refuse a key ``--set`` would not accept; True when it names an integer option."""
-    from tracking.cli import SCENARIO_TABLES, parse_sets
+    from tracking.arguments import SCENARIO_TABLES, parse_sets
     from tracking.controllers import CONTROLLERS, controller_class
     from tracking.sim import SIMULATORS, simulator_class
 

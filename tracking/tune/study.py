@@ -120,7 +120,7 @@ def collision_penalty(spec: TuneSpec, values: dict[str, Any]) -> float:
     """The penalty per collision step of a trial: twice the largest :func:`error_bound`
     over its scenarios (loaded with the trial's values), so it exceeds the error of every
     collision-free setting."""
-    from tracking.cli import parse_sets
+    from tracking.arguments import parse_sets
     from tracking.scenario import load_scenario
 
     bounds = []

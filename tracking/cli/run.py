@@ -6,31 +6,20 @@ import argparse
 import shlex
 import sys
 
-from tracking.cli import (
+from tracking.arguments import (
+    add_problem_arguments,
     check_option_sets,
-    check_outputs,
     parse_sets,
     seed,
-    show_progress,
     warn_unused,
-    write_json_atomic,
 )
+from tracking.cli import show_progress
 from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
-from tracking.files import STDOUT
+from tracking.files import STDOUT, check_outputs, write_json_atomic
 from tracking.gpi.policy_file import PolicyMismatch
 from tracking.scenario import builtin_names, load_scenario
-from tracking.sim import SIMULATORS, make_simulator
-
-
-def add_problem_arguments(p: argparse.ArgumentParser) -> None:
-    """The arguments every command that runs the problem shares."""
-    p.add_argument("--scenario", default="lissajous", metavar="NAME|PATH",
-                   help="a built-in scenario name (see `tracking scenarios`) or a TOML file "
-                   "(default: lissajous, the report's problem)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario value or an option by dotted key, e.g. "
-                   "--set cost.Q=5 --set cec.horizon=15 (repeatable)")
+from tracking.sim import SIMULATORS, make_simulator, plant_scenario
 
 
 def register(sub) -> None:
@@ -45,7 +34,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=seed, default=0, help="seed of the motion noise (default: 0)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
                    help="motion noise w ~ N(0, diag(σ)²) on or off (default: on)")
-    p.add_argument("--json", metavar="PATH", help="write the result file (SPEC.md) here")
+    p.add_argument("--json", metavar="PATH",
+                   help="write the result file (docs/result-file.md) here")
     p.add_argument("--plot", metavar="PATH", help="write a figure of the run (PNG, PDF, SVG)")
     p.add_argument("--video", metavar="PATH", help="write an MP4 of the run, rendered offscreen "
                    "in MuJoCo (options: --set video.camera=top|overview|follow, video.width, "
@@ -84,7 +74,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         from tracking.render import VideoOptions
 
         video_options = build_options(VideoOptions, "video", option_sets.get("video"))
-    scenario = load_scenario(args.scenario, scenario_sets)
+    scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
     if args.policy is not None:
         if args.controller != "gpi":
             raise UserError("--policy: only for --controller gpi")
@@ -128,7 +118,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def solve_command(args: argparse.Namespace) -> str:
     """The `tracking gpi solve` command whose policy fits this run: same scenario, plant,
     scenario values, gpi solver options and plant options."""
-    from tracking.cli import SCENARIO_TABLES
+    from tracking.arguments import SCENARIO_TABLES
     from tracking.gpi.options import ONLINE_FIELDS
 
     keep = []

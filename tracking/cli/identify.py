@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from tracking.cli import check_outputs
+from tracking.files import check_outputs
 from tracking.errors import UserError
 
 

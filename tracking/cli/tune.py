@@ -91,7 +91,7 @@ def _default(key: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tracking.cli import parse_sets
+    from tracking.arguments import parse_sets
     from tracking.errors import UserError
     from tracking.scenario import parse_value
     from tracking.sweep import parse_seeds
