@@ -90,8 +90,8 @@ def test_a_missing_folder_is_created_and_said(cli, tmp_path):
 
 
 def test_result_files_are_strict_json_with_non_finite_figures_as_null(cli, tmp_path):
-    from tracking.files import write_json_atomic
     from tracking.controllers import make_controller
+    from tracking.files import write_json_atomic
     from tracking.run import run
     from tracking.scenario import load_scenario
     from tracking.sim import make_simulator

@@ -19,6 +19,7 @@ from tracking.identify import (
     plant_fingerprint,
     record,
 )
+from tracking.mujoco_plant import plant_scenario
 from tracking.plant_model import ArcModel, EulerModel
 from tracking.run import run
 from tracking.scenario import load_scenario
@@ -58,7 +59,7 @@ def mujoco_ident():
 def test_identified_model_predicts_fresh_mujoco_rollouts(mujoco_ident):
     """The physics is the oracle: excitation the fit never saw (another seed), reversals
     and corner steps included."""
-    sim = MujocoSimulator(identification_scenario(), noise=False)
+    sim = MujocoSimulator(plant_scenario(identification_scenario()), noise=False)
     rng = np.random.default_rng(2024)
     lo, hi = sim.scenario.robot.u_min, sim.scenario.robot.u_max
     data = record(sim, excitation(rng, 200, lo, hi), 0)
@@ -130,7 +131,7 @@ obstacles = [[0.0, 1.2, 0.3], [-1.2, 0.0, 0.25]]
 
 @pytest.mark.parametrize("controller", ["cec", "gpi"])
 def test_mujoco_controllers_do_not_collide_under_noise(controller, mujoco_ident):
-    sc = load_scenario("lissajous")
+    sc = plant_scenario(load_scenario("lissajous"))
     sim = make_simulator("mujoco", sc, noise=True)
     ctrl = make_controller(controller)
     for seed in (0, 1):

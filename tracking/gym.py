@@ -126,6 +126,13 @@ class TrackingEnv(gymnasium.Env):
         return (self._observation(time_step), float(time_step.reward), False,
                 bool(time_step.last()), info)
 
+    def prediction_model(self):
+        """The plant's prediction model (:mod:`tracking.identify`) for our controllers:
+        ``controller.reset(env.unwrapped.scenario, env.unwrapped.prediction_model())``."""
+        from tracking.identify import identified
+
+        return identified(self.scenario, float(self.dm_env.physics.model.opt.timestep)).model
+
     def action_from_control(self, u) -> np.ndarray:
         """The action that applies the control (v, ω) (the identity unless normalised)."""
         return self.task.action_from_control(u)

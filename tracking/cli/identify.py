@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from tracking.files import check_outputs
 from tracking.errors import UserError
+from tracking.files import check_outputs
 
 
 def register(sub) -> None:

@@ -52,6 +52,14 @@ class EnvironmentSimulator(Simulator):
         self.time_step: Any = None
         self.records: dict[str, list] = {}
 
+    def prediction_model(self):
+        """The MuJoCo plant's identified model (:mod:`tracking.identify`), for the physics
+        timestep of this environment: controllers plan as they do on ``--sim mujoco``."""
+        from tracking.identify import identified
+
+        # The same fingerprint as the simulator's when the timestep is the model's own.
+        return identified(self.scenario, float(self.physics.model.opt.timestep)).model
+
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is not None:
             self.task.reseed(seed)
