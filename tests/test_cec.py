@@ -332,3 +332,13 @@ def test_cec_escapes_when_parked_inside_its_margin_under_noise(write_scenario):
     assert parks[True] <= 4
     assert 4 * hits[True] <= hits[False]
     assert escapes > 0
+
+
+def test_rescue_solver_is_built_in_reset_not_in_a_timed_step():
+    """The IPOPT rescue is built when the controller is reset, so the first step that
+    needs it does not pay for building it (one step took 1.4 s when it was built there)."""
+    sc = load_scenario("lissajous", {"time.duration": 5.0, "robot.start": [1.4, 0.1, 1.6]})
+    ctrl = CecController(CecOptions(horizon=7))  # a problem no other test has built
+    ctrl.reset(sc)
+    assert ctrl.problem._rescue is not None
+    assert CecController(CecOptions(horizon=7, rescue=False)).options.rescue is False
