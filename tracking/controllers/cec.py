@@ -17,9 +17,10 @@ the exact (L1) penalty ρ leave the solution unchanged whenever the hard problem
 feasible (any ρ above the constraints' multipliers does), and keep it feasible when noise
 pushes the robot inside the margin.
 
-Solvers (``solver``): ``auto`` (default) is ``sqp``. ``hessian``: ``auto`` is the exact
-Hessian for the Euler step and the cost's own (Gauss-Newton) for a model with an actuator
-response (MuJoCo's identified model), whose exact Hessian is costly to evaluate.
+Solvers (``solver``): ``auto`` (default) is ``sqp`` for the Euler step and ``ipopt`` for a
+model with an actuator response (MuJoCo's identified model), on whose QPs qrqp fails too
+often near obstacles. ``hessian``: exact (``auto``), or ``gauss-newton`` (the cost's own
+curvature: cheaper per iteration on the RK4 model, less robust).
 ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
 active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``ipopt`` — the
 report's solver on the same NLP. Both start from the previous primal-dual solution
@@ -73,9 +74,9 @@ class CecOptions:
     horizon: int = 10  # T, control steps predicted
     margin: float = 0.15  # [m] added to every obstacle radius plus footprint, and to walls
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # auto: sqp
-    # SQP's Hessian: auto is exact for the Euler step, the cost's (Gauss-Newton) for a
-    # model with an actuator response.
+    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # sqp, or ipopt for an actuated model
+    # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
+    # model, less robust).
     hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
     dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
     max_iter: int = 30  # solver iterations per step
@@ -205,26 +206,29 @@ class CecProblem:
         self._lbg, self._ubg = ca.DM(self.lbg), ca.DM(self.ubg)
 
         self._nlp = nlp = {"x": w, "p": p, "f": f, "g": g}
+        self._gn_hessian: ca.Function | None = None
+        if options.hessian == "gauss-newton":
+            lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
+            self._gn_hessian = ca.Function("cec_gn", [w, p, lf, lg],
+                                           [ca.triu(lf * ca.hessian(f, w)[0])])
         self._objective = ca.Function("cec_f", [w, p], [f])
         self._rescue: ca.Function | None = None
-        self.solver_name = "sqp" if options.solver == "auto" else options.solver
-        self.hessian = options.hessian
-        if self.hessian == "auto":
-            # The exact Hessian of a model integrated by RK4 costs more to evaluate than
-            # the rest of an SQP iteration; the cost's curvature alone converges in a few
-            # more, cheaper iterations (measured: 2.2 against 4.3 ms a step in MuJoCo).
-            self.hessian = "gauss-newton" if model.uses_previous_command else "exact"
+        self.solver_name = options.solver
+        if options.solver == "auto":
+            # qrqp's QPs on the identified model fail often enough near obstacles (retries,
+            # slow cold rescues, one seed in 20 touching C2, measured) that IPOPT, which
+            # solved every step of the same runs, is the default there.
+            self.solver_name = "ipopt" if model.uses_previous_command else "sqp"
+        # Gauss-Newton (the cost's curvature alone) is cheaper per iteration on the RK4
+        # model (5.1 against 9.6 ms a step with IPOPT in MuJoCo) but failed a step and
+        # tracked worse on one seed in three (measured): the default stays exact.
+        self.hessian = "exact" if self._gn_hessian is None else "gauss-newton"
         dual_tol = options.dual_tol if options.dual_tol > 0 else (
             GN_DUAL_TOL if self.hessian == "gauss-newton" else options.tol)
         if self.solver_name == "ipopt":
             self.solver = self._ipopt(options.warm_start, options.max_iter)
         else:
-            extra = {}
-            if self.hessian == "gauss-newton":  # the cost's curvature only
-                lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.shape[0])
-                extra["hess_lag"] = ca.Function("cec_gn", [w, p, lf, lg],
-                                                [ca.triu(lf * ca.hessian(f, w)[0])])
-            self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {**extra,
+            self.solver = ca.nlpsol("cec_sqp", "sqpmethod", nlp, {**self._hessian_option(),
                 "print_time": False, "print_header": False, "print_iteration": False,
                 "print_status": False, "error_on_fail": False, "calc_lam_p": False,
                 "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": dual_tol,
@@ -236,13 +240,18 @@ class CecProblem:
                                   "max_iter": QP_MAX_ITER},
             })
 
+    def _hessian_option(self) -> dict:
+        """The Gauss-Newton Hessian (the cost's curvature only) for the solver, if chosen."""
+        return {} if self._gn_hessian is None else {"hess_lag": self._gn_hessian}
+
     def _ipopt(self, warm_start: bool, max_iter: int) -> ca.Function:
         ipopt = {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": self.options.tol}
         if warm_start:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
         return ca.nlpsol("cec_ipopt", "ipopt", self._nlp,
-                         {"print_time": False, "expand": True, "ipopt": ipopt})
+                         {"print_time": False, "expand": True, "ipopt": ipopt,
+                          **self._hessian_option()})
 
     @property
     def rescue_solver(self) -> ca.Function:
