@@ -22,6 +22,7 @@ BENCHES = {
     "mujoco": [],
     "suite": [],
     "sweep": [],
+    "model": [],
 }
 
 
@@ -37,6 +38,7 @@ def run_bench(name: str, args: list[str], out: Path) -> dict:
 def table(r: dict) -> str:
     cec, q, gpi, mj, su, sw = (r[k] for k in ("cec", "cec-quality", "gpi", "mujoco", "suite",
                                                "sweep"))
+    ident = r["model"]["identified"]
     gc = gpi["controllers"]
     rpm = sw["runs_per_min"]
     most = str(max(map(int, rpm)))
@@ -83,6 +85,12 @@ def table(r: dict) -> str:
          "≤ 1.2", gpi["checks"]["passed"]["vs_cec"]),
         ("GPI collisions (seeds with any)", "tracking bench gpi",
          f"{gc['gpi']['seeds_with_collisions']}", "0", gpi["checks"]["passed"]["collisions"]),
+        ("identified model vs MuJoCo, one-step position RMS (fresh excitation)",
+         "tracking bench model", f"{1000 * ident['one_step_position_rms_m']:.2f} mm", "≤ 5 mm",
+         ident["one_step_position_rms_m"] <= 0.005),
+        ("identified model vs MuJoCo, one-step heading RMS (fresh excitation)",
+         "tracking bench model", f"{1000 * ident['one_step_heading_rms_rad']:.2f} mrad",
+         "≤ 5 mrad", ident["one_step_heading_rms_rad"] <= 0.005),
         ("MuJoCo episode without rendering", "tracking bench mujoco",
          f"{mj['real_time_factor']:.0f}x real time ({mj['ms_per_control_step']:.2f} ms/step)",
          "≥ 100x", mj["real_time_factor"] >= 100),
