@@ -36,7 +36,7 @@ def option_namespaces() -> set[str]:
     from tracking.controllers import CONTROLLERS
     from tracking.sim import SIMULATORS
 
-    return set(CONTROLLERS) | set(SIMULATORS) | {"video"}
+    return set(CONTROLLERS) | set(SIMULATORS) | {"video", "safety"}
 
 
 def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
@@ -80,6 +80,10 @@ def check_option_sets(option_sets: dict[str, dict[str, Any]]) -> None:
             from tracking.render import VideoOptions
 
             build_options(VideoOptions, ns, values)
+        elif ns == "safety":
+            from tracking.safety import SafetyOptions
+
+            build_options(SafetyOptions, ns, values)
 
 
 def seed(text: str) -> int:

@@ -73,7 +73,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
             raise UserError("--policy and --set gpi.policy name different files: give one")
         option_sets.setdefault("gpi", {})["policy"] = args.policy
-    controller = make_controller(args.controller, option_sets.get(args.controller))
+    controller = make_controller(args.controller, option_sets.get(args.controller),
+                                 option_sets.get("safety"))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))
     recorder, observers = None, []

@@ -40,6 +40,7 @@ class RunResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     plans: list[np.ndarray | None] = field(default_factory=list, repr=False)
     controller_info: dict[str, Any] = field(default_factory=dict)
+    counters: dict[str, int] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -59,6 +60,7 @@ class RunResult:
             "scenario_fingerprint": self.scenario.fingerprint(),
             "wall_time_s": self.wall_time_s,
             "controller_info": self.controller_info,
+            "counters": self.counters,
         }
 
     def summary(self) -> str:
@@ -146,6 +148,7 @@ def run(
         noise=simulator.noise, seed=seed, states=states, refs=refs, controls=controls,
         step_times_s=times, collided=collided, solver_failures=controller.solver_failures,
         wall_time_s=wall, plans=plans, controller_info=controller.info(),
+        counters=controller.counters(),
     )
     result.metrics = compute_metrics(
         scenario, states, refs, controls, times, collided, controller.solver_failures

@@ -25,10 +25,15 @@ def controller_class(name: str) -> type[Controller]:
     return getattr(importlib.import_module(module), attr)
 
 
-def make_controller(name: str, options: dict[str, Any] | None = None) -> Controller:
-    """Build controller ``name``; ``options`` are its ``--set name.KEY`` values."""
+def make_controller(name: str, options: dict[str, Any] | None = None,
+                    safety: dict[str, Any] | None = None) -> Controller:
+    """Build controller ``name``; ``options`` are its ``--set name.KEY`` values, ``safety``
+    the ``--set safety.KEY`` ones (``safety.filter = true`` wraps it in the safety filter,
+    :mod:`tracking.safety`)."""
+    from tracking.safety import wrap_safety
+
     cls = controller_class(name)
-    return cls(build_options(cls.Options, name, options))
+    return wrap_safety(cls(build_options(cls.Options, name, options)), safety)
 
 
 __all__ = ["CONTROLLERS", "Controller", "controller_class", "make_controller"]

@@ -55,3 +55,8 @@ class Controller(ABC):
     def info(self) -> dict[str, Any]:
         """Extra figures for the result file (solver statistics and the like)."""
         return {}
+
+    def counters(self) -> dict[str, int]:
+        """Events of the run worth counting apart from failures (``recoveries`` of GPI off
+        its grid, ``interventions`` of the safety filter): the result file's ``counters``."""
+        return {}

@@ -50,10 +50,11 @@ def run_task(task: Task) -> dict[str, Any]:
         scenario_sets, option_sets = parse_sets(task.set_items())
         scenario = load_scenario(task.scenario, scenario_sets)
         options = option_sets.get(task.controller)
-        key = (task.controller, json.dumps(options, sort_keys=True, default=str),
+        safety = option_sets.get("safety")
+        key = (task.controller, json.dumps([options, safety], sort_keys=True, default=str),
                scenario.fingerprint())
         if key not in _CONTROLLERS:
-            _CONTROLLERS[key] = make_controller(task.controller, options)
+            _CONTROLLERS[key] = make_controller(task.controller, options, safety)
         controller = _CONTROLLERS[key]
         simulator = make_simulator(task.sim, scenario, noise=task.noise,
                                    options=option_sets.get(task.sim))
@@ -67,6 +68,7 @@ def run_task(task: Task) -> dict[str, Any]:
                 row.update({f"{name}.{k}": v for k, v in value.items()})
             else:
                 row[name] = value
+        row.update({f"counters.{k}": v for k, v in result.counters.items()})
     except Exception as exc:  # a failed run is data, and the sweep goes on
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}".replace("\n", " "))
         for col in METRIC_COLUMNS:
