@@ -45,9 +45,13 @@ def register(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios",
-                       description="List the built-in scenarios with their reference and arena.")
+    s = sub.add_parser("scenarios", help="list the built-in scenarios, or generate some",
+                       description="List the built-in scenarios with their reference and "
+                       "arena; `tracking scenarios generate` writes procedural ones.")
     s.set_defaults(func=cmd_scenarios)
+    from tracking.cli_generate import register as register_generate
+
+    register_generate(s)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -61,7 +61,7 @@ class SafetyOptions:
     decay: float = 0.7  # κ: share of a shortfall below the tube won back per period
     approach: bool = True  # ... and, outside the tube, the most of the gap one period
     # may close (the discrete CBF both ways: the robot slows as it nears an obstacle)
-    backup_steps: int = 2  # periods of the backup manoeuvre checked after the step
+    backup_steps: int = 1  # periods of the backup manoeuvre checked after the step
     path_samples: int = 2  # poses per period on the swept path (the chord sag between two
     # samples is added to the tube, so fewer samples are safe, only more cautious)
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
@@ -160,69 +160,59 @@ class ClearanceCheck:
             short = max(0.0, short)
         return self.tube - self.keep * short
 
-    def _backups(self, P_end: np.ndarray, U: np.ndarray, bound: np.ndarray):
-        """Every backup manoeuvre from the step's end poses ``P_end`` (M, 3) after controls
-        ``U`` (M, 2): the worst slack along each (M, B) and the slack of its last pose."""
+    def _slacks(self, x: np.ndarray, U: np.ndarray, u_prev: np.ndarray, h0: float | None):
+        """The step with each control of ``U`` (M, 2), then every backup from its end: the
+        slack of each sampled pose against its bound, (M, n) for the step and
+        (M, B, backup_steps·n) for the backups, and the step's end poses (M, 3)."""
+        o = self.options
+        n = o.path_samples
+        if h0 is None:
+            h0 = float(self.clearance(x[:2]))
+        bound = self.bound(h0)
+        P = swept(self.model, x, U, u_prev, self.dt, n)  # (M, n, 3)
         M, nb = len(U), len(self.backups)
-        xb = np.broadcast_to(P_end[:, None, :], (M, nb, 3))
+        parts = [P[..., :2].reshape(M, -1)]
+        xb = np.broadcast_to(P[:, None, -1, :], (M, nb, 3))
         ub_prev = np.broadcast_to(U[:, None, :], (M, nb, 2))
         B = np.broadcast_to(self.backups[None, :, :], (M, nb, 2))
-        worst = np.full((M, nb), np.inf)
-        last = worst
-        for h in range(self.options.backup_steps):
-            Pb = swept(self.model, xb, B, ub_prev, self.dt, self.options.path_samples)
-            slack = self.clearance(Pb[..., :2]) - bound[h + 1]  # (M, B, n)
-            worst = np.minimum(worst, slack.min(-1))
-            last = slack[..., -1]
+        for _ in range(o.backup_steps):
+            Pb = swept(self.model, xb, B, ub_prev, self.dt, n)  # (M, B, n, 3)
+            parts.append(Pb[..., :2].reshape(M, -1))
             xb, ub_prev = Pb[..., -1, :], B
-        return worst, last
+        clear = self.clearance(np.concatenate(parts, axis=1).reshape(M, -1, 2))  # one call
+        step = clear[:, :n] - bound[:n]
+        backup = (clear[:, n:].reshape(M, o.backup_steps, nb, n).transpose(0, 2, 1, 3)
+                  .reshape(M, nb, -1) - bound[n:])
+        return step, backup, P[:, -1, :]
 
     def score(self, x: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
               h0: float | None = None) -> np.ndarray:
         """The barrier slack of each control of ``U`` (M, 2) from pose ``x`` after command
         ``u_prev``: (M,), admissible where >= 0."""
-        o = self.options
-        n = o.path_samples
-        if h0 is None:
-            h0 = float(self.clearance(x[:2]))
-        bound = self.bound(h0).reshape(1 + o.backup_steps, n)
-        P = swept(self.model, x, U, u_prev, self.dt, n)  # (M, n, 3)
-        clear = self.clearance(P[..., :2])  # (M, n)
-        slack = (clear - bound[0]).min(axis=-1)  # (M,)
-        if o.backup_steps == 0:
-            return slack
-        # backups that cannot come near their bounds from the step's end need no check
-        need = float(np.max(bound[1:].ravel() + self.reach * (self.s[n:] - 1.0)))
-        near = np.flatnonzero((clear[:, -1] < need) & (slack >= 0.0))
-        if near.size == 0:  # every backup is out of reach, or the step fails already
-            return slack
-        worst, _ = self._backups(P[near, -1, :], U[near], bound)
-        slack = slack.copy()
-        slack[near] = np.minimum(slack[near], worst.max(axis=-1))
+        step, backup, _ = self._slacks(x, U, u_prev, h0)
+        slack = step.min(axis=-1)
+        if backup.shape[-1]:
+            slack = np.minimum(slack, backup.min(axis=-1).max(axis=-1))
         return slack
 
     def best_escape(self, x: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
                     h0: float | None = None) -> int:
         """When no control is admissible (noise pushed the robot deep into the tube): the
         index of the control that sets up the best way out: the worst slack along the step
-        and its best backup, ties broken by the slack that backup ends with (weighted
-        ESCAPE_TIEBREAK, so a path through an obstacle never wins by where it ends)."""
-        o = self.options
-        n = o.path_samples
-        if h0 is None:
-            h0 = float(self.clearance(x[:2]))
-        bound = self.bound(h0).reshape(1 + o.backup_steps, n)
-        P = swept(self.model, x, U, u_prev, self.dt, n)
-        clear = self.clearance(P[..., :2])
-        slack = (clear - bound[0]).min(axis=-1)
-        if o.backup_steps == 0:
-            return int(np.argmax(slack + ESCAPE_TIEBREAK * (clear[:, -1] - bound[0, -1])))
-        worst, last = self._backups(P[:, -1, :], U, bound)
-        value = (np.minimum(slack[:, None], worst) + ESCAPE_TIEBREAK * last).max(axis=-1)
+        and its best backup, ties broken by the slack that backup ends with and the
+        clearance a period straight ahead (each weighted ESCAPE_TIEBREAK, so a path through
+        an obstacle never wins by where it ends)."""
+        step, backup, end = self._slacks(x, U, u_prev, h0)
+        worst = step.min(axis=-1)
+        if backup.shape[-1]:
+            value = (np.minimum(worst[:, None], backup.min(-1))
+                     + ESCAPE_TIEBREAK * backup[..., -1]).max(axis=-1)
+        else:
+            value = worst + ESCAPE_TIEBREAK * step[:, -1]
         # what lies a period ahead at full speed after the step: turning in place, face
         # free space the short way round
         ahead = np.broadcast_to(np.array([self.u_max[0], 0.0]), U.shape)
-        probe = self.model.step(P[:, -1, :], ahead, U, self.dt)
+        probe = self.model.step(end, ahead, U, self.dt)
         value = value + ESCAPE_TIEBREAK * self.clearance(probe[..., :2])
         return int(np.argmax(value))
 

@@ -1,0 +1,126 @@
+"""The safety filter (tracking/safety.py): any controller, its control checked on the plant's
+model and replaced when unsafe; interventions counted in the result file."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tracking.controllers import make_controller
+from tracking.plant_model import EulerModel
+from tracking.run import run
+from tracking.safety import ClearanceCheck, SafetyFilter, SafetyOptions, chord_sag
+from tracking.scenario import load_scenario
+from tracking.sim import make_simulator
+
+
+def run_baseline(seed: int, safety: dict | None, scenario=None):
+    sc = scenario or load_scenario("lissajous")
+    return run(sc, make_simulator("kinematic", sc, noise=True),
+               make_controller("baseline", None, safety), seed=seed)
+
+
+def test_baseline_with_the_filter_drives_the_default_scenario_without_a_collision():
+    off = [run_baseline(s, None) for s in range(20)]
+    on = [run_baseline(s, {"filter": True}) for s in range(20)]
+    assert sum(r.metrics["collisions"] > 0 for r in off) >= 10  # the baseline knows no obstacles
+    assert all(r.metrics["collisions"] == 0 for r in on)
+    assert min(r.metrics["min_clearance"] for r in on) > 0.0
+    assert all(r.counters["interventions"] > 0 for r in on)
+    assert all("interventions" not in r.counters for r in off)
+
+
+def test_interventions_are_counted_in_the_result_file(cli, tmp_path):
+    out = tmp_path / "r.json"
+    code, _, err = cli("run", "--set", "safety.filter=true", "--seed", "3", "--quiet",
+                       "--json", out)
+    assert code == 0, err
+    data = json.loads(out.read_text())
+    assert data["controller"] == "baseline"
+    assert data["metrics"]["collisions"] == 0
+    n = data["counters"]["interventions"]
+    assert n > 0 and data["controller_info"]["safety"]["interventions"] == n
+
+
+def test_the_filter_keeps_the_nominal_control_far_from_everything():
+    # a slow circle in an empty 20 m arena: nothing is ever within reach
+    sc = load_scenario("circle", {"arena.obstacles": [], "arena.bounds": [-10, 10, -10, 10]})
+    a = run_baseline(0, None, sc)
+    b = run_baseline(0, {"filter": True}, sc)
+    assert b.counters["interventions"] == 0
+    np.testing.assert_array_equal(a.controls, b.controls)
+
+
+def test_an_intervention_replaces_a_control_that_would_hit_an_obstacle():
+    sc = load_scenario("lissajous", {"arena.obstacles": [[1.0, 0.0, 0.3]],
+                                     "robot.start": [0.0, 0.0, 0.0]})
+    f = SafetyFilter(make_controller("baseline"), SafetyOptions(filter=True))
+    f.reset(sc, EulerModel())
+    state = np.array([0.45, 0.0, 0.0])  # 0.25 m from the obstacle, facing it
+    u = f.filter(state, np.array([1.0, 0.0]))  # full speed ahead: 0.5 m in 0.5 s
+    assert f.interventions == 1
+    nxt = EulerModel().step(state, u, np.zeros(2), sc.dt)
+    assert sc.arena.clearance(nxt[:2]) > f.check.tube[0]
+    assert f.filter(state, np.array([0.0, 1.0])).tolist() == [0.0, 1.0]  # turning is fine
+    assert f.interventions == 1
+
+
+@pytest.mark.parametrize("name", ["cec", "gpi"])
+def test_the_filter_wraps_cec_and_gpi_and_keeps_their_names(name):
+    options = ({"n_xy": 5, "xy_half_width": 1.0, "xy_center_spacing": 0.3, "n_theta": 6,
+                "theta_center_spacing": 0.8, "n_v": 2, "n_w": 3, "cache": False}
+               if name == "gpi" else None)
+    sc = load_scenario("lissajous", {"time.duration": 10.0})
+    ctrl = make_controller(name, options, {"filter": True})
+    assert isinstance(ctrl, SafetyFilter) and ctrl.name == name
+    result = run(sc, make_simulator("kinematic", sc, noise=True), ctrl, seed=0)
+    assert result.controller == name
+    assert result.counters["interventions"] >= 0
+    assert result.solver_failures == ctrl.inner.solver_failures
+    assert "safety" in result.controller_info
+
+
+def test_the_filter_works_through_the_suite_adapter():
+    from tracking import suite
+
+    env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 1})
+    ctrl = make_controller("baseline", None, {"filter": True})
+    result = suite.rollout(env, ctrl)
+    plain = suite.rollout(suite.load("diffdrive", "lissajous_noisy",
+                                     task_kwargs={"random": 1}), make_controller("baseline"))
+    assert ctrl.counters()["interventions"] > 0
+    assert result.metrics["min_clearance"] > plain.metrics["min_clearance"]
+
+
+def test_the_vectorised_clearance_is_the_arenas():
+    sc = load_scenario("lissajous", {"robot.radius": 0.1})
+    check = ClearanceCheck(sc, EulerModel(), SafetyOptions())
+    p = np.random.default_rng(0).uniform(-3.5, 3.5, (50, 7, 2))
+    np.testing.assert_allclose(check.clearance(p), sc.arena.clearance(p, 0.1), atol=1e-12)
+
+
+def test_a_segment_passes_no_deeper_than_the_chord_sag_below_its_ends():
+    sc = load_scenario("lissajous", {"arena.obstacles": [[0.0, 0.0, 0.2], [2.0, 2.0, 0.6]]})
+    spacing = 0.3
+    sag = chord_sag(sc, spacing)
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-1, 1, (20000, 2))
+    ang = rng.uniform(0, 2 * np.pi, 20000)
+    b = a + spacing * np.stack([np.cos(ang), np.sin(ang)], -1)
+    ends = np.minimum(sc.arena.clearances(a)[:, 0], sc.arena.clearances(b)[:, 0])
+    keep = ends >= 0
+    mid = np.linspace(0, 1, 41)[:, None, None]
+    along = sc.arena.clearances(a[None] + mid * (b - a)[None])[..., 0].min(axis=0)
+    assert np.all(along[keep] >= ends[keep] - sag - 1e-12)
+    assert np.any(along[keep] < ends[keep] - 0.5 * sag)  # and the bound is not loose
+
+
+@pytest.mark.parametrize("item, words", [
+    ("safety.filtr=true", "safety.filtr: unknown option"),
+    ("safety.filter=yes", "safety.filter: must be true or false"),
+    ("safety.decay=0", "safety.decay: must be in (0, 1]"),
+    ("safety.margin=-1", "safety.margin: must be a finite number >= 0"),
+])
+def test_bad_safety_options_are_one_line_errors(cli, item, words):
+    code, _, err = cli("run", "--set", item)
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1
