@@ -58,12 +58,12 @@ class SafetyOptions:
     noise_z: float = 2.0  # z: the tube grows by z·σ·√s over s periods (σ: the scenario's)
     tube_periods: float = 1.0  # ... up to this many periods (a robot standing still
     # facing an obstacle needs more room the longer its escape takes)
-    decay: float = 0.7  # κ: share of a shortfall below the tube won back per period
+    decay: float = 0.85  # κ: share of a shortfall below the tube won back per period
     approach: bool = True  # ... and, outside the tube, the most of the gap one period
     # may close (the discrete CBF both ways: the robot slows as it nears an obstacle)
     backup_steps: int = 1  # periods of the backup manoeuvre checked after the step
-    path_samples: int = 2  # poses per period on the swept path (the chord sag between two
-    # samples is added to the tube, so fewer samples are safe, only more cautious)
+    path_samples: int = 2  # poses per period on the swept path, at least (more near small
+    # obstacles; the chord sag between two samples is added to the tube)
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
     n_v: int = 6  # control grid searched when the nominal control is not admissible
     n_w: int = 11
@@ -115,15 +115,18 @@ class ClearanceCheck:
         lo, hi = scenario.robot.u_min, scenario.robot.u_max
         self.u_min, self.u_max = lo, hi
         o = options
-        n = o.path_samples
+        # A pose moves at most reach_factor × max |v| × time.
+        self.reach = o.reach_factor * float(np.max(np.abs([lo[0], hi[0]]))) * self.dt
+        # samples close enough that the chord sag stays below a tenth of the smallest
+        # obstacle (grown by the footprint), and at least path_samples of them
+        radii = [r + self.radius for _, _, r in self.arena.obstacles]
+        self.n = n = max(o.path_samples, math.ceil(1.15 * self.reach / min(radii, default=1e9)))
         w = sorted({float(lo[1]), float(np.clip(0.0, lo[1], hi[1])), float(hi[1])})
         v = sorted({float(lo[0]), float(hi[0])})
         self.backups = np.array([[vi, wi] for vi in v for wi in w])  # (B, 2)
         # times s (in periods) of every sampled pose: the step, then the backup periods
         s = np.arange(1, (1 + o.backup_steps) * n + 1) / n
         sigma = float(max(scenario.noise.sigma[0], scenario.noise.sigma[1]))
-        # A pose moves at most reach_factor × max |v| × time.
-        self.reach = o.reach_factor * float(np.max(np.abs([lo[0], hi[0]]))) * self.dt
         self.sag = chord_sag(scenario, self.reach / n)
         self.tube = o.margin + self.sag + o.noise_z * sigma * np.sqrt(np.minimum(s,
                                                                          o.tube_periods))
@@ -154,18 +157,24 @@ class ClearanceCheck:
 
     def bound(self, h0: float) -> np.ndarray:
         """The clearance each sampled pose must keep, from the clearance ``h0`` now."""
-        n = self.options.path_samples
+        n = self.n
         short = float(self.tube[n - 1]) - h0
+        if short >= 0.0:  # inside the tube: win back a share κ of the shortfall a period
+            return self.tube - self.keep * short
         if not self.options.approach:
-            short = max(0.0, short)
-        return self.tube - self.keep * short
+            return self.tube
+        # outside: close at most a share κ of the gap a period, judged at the period's
+        # end and after (inside the step the tube alone, so a path may round an obstacle)
+        out = self.tube - self.keep * short
+        out[:n - 1] = self.tube[:n - 1]
+        return out
 
     def _slacks(self, x: np.ndarray, U: np.ndarray, u_prev: np.ndarray, h0: float | None):
         """The step with each control of ``U`` (M, 2), then every backup from its end: the
         slack of each sampled pose against its bound, (M, n) for the step and
         (M, B, backup_steps·n) for the backups, and the step's end poses (M, 3)."""
         o = self.options
-        n = o.path_samples
+        n = self.n
         if h0 is None:
             h0 = float(self.clearance(x[:2]))
         bound = self.bound(h0)
@@ -311,7 +320,7 @@ def recovery_control(check: ClearanceCheck, state: np.ndarray, u_prev: np.ndarra
     ok = score >= 0.0
     if not ok.any():
         return U[int(np.argmax(score))].copy()
-    n = check.options.path_samples
+    n = check.n
     x = np.broadcast_to(np.asarray(state, dtype=float), (len(U), 3))
     up = np.broadcast_to(u_prev, U.shape)
     worst = np.full(len(U), np.inf)
