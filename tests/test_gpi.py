@@ -360,3 +360,23 @@ def test_bench_gpi_refuses_zero_seeds(small_policy, capsys):
     assert main(["bench", "gpi", "--seeds", "0", "--policy", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seeds" in err[0]
+
+
+def test_gpi_pushed_off_its_grid_next_to_an_obstacle_recovers_without_a_collision():
+    # The reference starts at (2, 0); the robot starts 3.2 m away (off the 1.5 m grid), facing
+    # it across an obstacle: steering straight at the reference point drives through it.
+    overrides = {"arena.obstacles": [[0.3, 0.0, 0.4]], "robot.start": [-1.2, 0.05, 0.0],
+                 "time.duration": 30.0}
+    sc = load_scenario("lissajous", overrides)
+    ref0 = sc.reference.sample([0])[0]
+    line = np.linspace(sc.robot.start[:2], ref0[:2], 50)
+    assert sc.arena.clearance(line).min() < -0.3  # the old fallback's straight line
+    ctrl = make_controller("gpi", dataclasses.asdict(SMALL))
+    for seed, noise in [(0, False), (0, True), (1, True), (2, True)]:
+        r = run(sc, make_simulator("kinematic", sc, noise=noise), ctrl, seed=seed)
+        assert r.metrics["collisions"] == 0 and r.metrics["min_clearance"] > 0.0
+        recoveries = r.counters["recoveries"]
+        assert recoveries >= 2 and r.solver_failures == 0
+        assert r.controller_info["gpi"]["recoveries"] == recoveries
+        err = np.hypot(*(r.states[:, :2] - r.refs[:, :2]).T)
+        assert err[-20:].max() < SMALL.xy_half_width  # back on the grid, and staying

@@ -9,8 +9,10 @@ Online (``gpi.online``):
   not its nearest node, and controls between the solver's ones.
 * ``policy``: the stored greedy control of the nearest grid node, for comparison.
 
-When the error is off the grid for every control (lost), it falls back to steering at the
-reference point and counts a solver failure.
+When the error is off the grid for every control (lost), it recovers with the obstacle-aware
+law of :func:`tracking.safety.recovery_control` (a short look-ahead over a control grid on the
+plant's model, scored by the distance to the reference and the swept path's clearance) and
+counts a recovery (``counters()["recoveries"]``), not a solver failure.
 
 An episode may run past ``scenario.steps`` (a longer ``time_limit`` in the dm_control
 suite): the reference is sampled on demand, and the time slice is ``k mod period`` for a
@@ -36,9 +38,11 @@ from tracking.gpi.grid import (
 from tracking.gpi.options import GPIOptions
 from tracking.model import control_cost, error_state, error_step, unicycle_step, wrap_angle
 from tracking.plant_model import PlantModel
+from tracking.safety import ClearanceCheck, SafetyOptions, recovery_control
 from tracking.scenario import Scenario
 
 PLAN_STEPS = 10  # steps of the predicted path plan() draws
+RECOVERY_STEPS = 3  # periods the off-grid recovery looks ahead
 
 
 class GPIController(Controller):
@@ -75,6 +79,10 @@ class GPIController(Controller):
         self.u_cost = control_cost(self.U, scenario.cost.R_matrix)
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
         self._last: tuple[int, np.ndarray] | None = None
+        self.recoveries = 0
+        self._u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
+        self._recovery = ClearanceCheck(scenario, self.model, SafetyOptions())
+        self._recovery_U = self._recovery.grid()
 
     def _ref(self, k: int) -> np.ndarray:
         """The reference pose at step ``k``; the table grows (doubling) when an episode
@@ -102,7 +110,8 @@ class GPIController(Controller):
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         self._last = (k, np.array(state, dtype=float))
-        return self._decide(k, state)
+        self._u_prev = self._decide(k, state)
+        return self._u_prev
 
     def _decide(self, k: int, state: np.ndarray) -> np.ndarray:
         e = self.error(k, state)
@@ -118,13 +127,14 @@ class GPIController(Controller):
         if self._last is None:
             return None
         k, x = self._last
-        failures = self.solver_failures
+        kept = self.solver_failures, self.recoveries, self._u_prev
         points = [x[:2].copy()]
         for j in range(PLAN_STEPS):
-            x = unicycle_step(x, self._decide(k + j, x), self.scenario.dt)
+            self._u_prev = self._decide(k + j, x)
+            x = unicycle_step(x, self._u_prev, self.scenario.dt)
             x[2] = wrap_angle(x[2])
             points.append(x[:2].copy())
-        self.solver_failures = failures
+        self.solver_failures, self.recoveries, self._u_prev = kept
         return np.array(points)
 
     def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
@@ -161,14 +171,15 @@ class GPIController(Controller):
         return self.grid_controls[int(self.data.policy[t, i, j, kk])].copy()
 
     def _fallback(self, k: int, state: np.ndarray) -> np.ndarray:
-        """Off the grid: steer at the reference point (and count it)."""
-        self.solver_failures += 1
-        ref = self._ref(k)
-        dx, dy = ref[0] - state[0], ref[1] - state[1]
-        w = wrap_angle(np.arctan2(dy, dx) - state[2])
-        v = np.hypot(dx, dy) * max(np.cos(w), 0.0)
-        sc = self.scenario
-        return np.clip(np.array([v, w]), sc.robot.u_min, sc.robot.u_max)
+        """Off the grid: back towards the reference around obstacles and walls (and count
+        it as a recovery)."""
+        self.recoveries += 1
+        refs = np.array([self._ref(k + j) for j in range(1, RECOVERY_STEPS + 1)])
+        return recovery_control(self._recovery, np.asarray(state, dtype=float), self._u_prev,
+                                refs, self._recovery_U)
+
+    def counters(self) -> dict[str, int]:
+        return {"recoveries": self.recoveries}
 
     def info(self) -> dict:
         g = self.data.grid
@@ -177,5 +188,5 @@ class GPIController(Controller):
             "policy_source": self.source, "online": self.options.online,
             "grid": g.describe(), "n_states": g.n_states, "n_controls": g.n_controls,
             "iterations": inf.get("iterations"), "residual": inf.get("residual"),
-            "solve_time_s": inf.get("solve_time_s"),
+            "solve_time_s": inf.get("solve_time_s"), "recoveries": self.recoveries,
         }}
