@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from tracking.cli import check_option_sets, check_outputs, parse_sets, seed, write_json_atomic
 from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
-from tracking.scenario import builtin_names, load_scenario
+from tracking.scenario import builtin_names, load_scenario, scenario_warnings
 from tracking.sim import SIMULATORS, make_simulator
 
 
@@ -71,6 +72,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         video_options = build_options(VideoOptions, "video", option_sets.get("video"))
     scenario = load_scenario(args.scenario, scenario_sets)
+    warnings = scenario_warnings(scenario)
+    for line in warnings:
+        print(f"tracking run: warning: {scenario.source}: {line}", file=sys.stderr)
     if args.policy is not None:
         if args.controller != "gpi":
             raise UserError("--policy: only for --controller gpi")
@@ -98,7 +102,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(result.summary())
     if args.json:
-        write_json_atomic(args.json, result.to_json())
+        data = result.to_json()
+        data["warnings"] = warnings
+        write_json_atomic(args.json, data)
     if args.plot:
         from tracking.plot import plot_run
 

@@ -244,6 +244,9 @@ def scenario_from_dict(
     problem = start_problem(robot, arena)
     if problem:
         r.fail("robot", "start", problem)
+    problem = reference_problem(reference, arena, robot.radius, int(round(duration / dt)))
+    if problem:
+        r.fail(None, "reference", problem)
 
     name = r.get(None, "name", "scenario", str)
     return Scenario(
@@ -262,6 +265,59 @@ def start_problem(robot: RobotConfig, arena: ArenaConfig) -> str | None:
             else f"outside the arena bounds {list(arena.bounds)}")
     extra = f" (footprint radius {robot.radius:g} m included)" if robot.radius > 0 else ""
     return f"{list(robot.start[:2])} is {what}{extra}"
+
+
+WALL_MARGIN = 0.15  # [m] a start closer to a wall (beyond the footprint) gets a warning
+MAX_CHECKED_SAMPLES = 200_000  # reference samples the input checks look at, at most
+
+
+def _reference_samples(reference: Reference, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Steps and reference poses the input checks look at: every step of the run (one
+    period of a periodic reference), evenly thinned beyond MAX_CHECKED_SAMPLES."""
+    period = reference.period_steps
+    n = min(steps, period) if period else steps
+    k = np.unique(np.linspace(0, n, min(n + 1, MAX_CHECKED_SAMPLES)).round().astype(int))
+    return k, reference.sample(k)
+
+
+def reference_problem(reference: Reference, arena: ArenaConfig, radius: float,
+                      steps: int) -> str | None:
+    """Why the reference cannot be followed inside the walls (it leaves the arena, the
+    footprint radius included), or None. A reference outside the walls makes every run
+    end in the wall: an error, not a run."""
+    k, refs = _reference_samples(reference, steps)
+    xmin, xmax, ymin, ymax = arena.bounds
+    x, y = refs[:, 0], refs[:, 1]
+    out = (x < xmin + radius) | (x > xmax - radius) | (y < ymin + radius) | (y > ymax - radius)
+    if not out.any():
+        return None
+    i = int(np.argmax(out))
+    extra = f", footprint radius {radius:g} m included" if radius > 0 else ""
+    return (f"the reference leaves the arena {list(arena.bounds)}{extra}: at step {k[i]} "
+            f"it is at ({x[i]:.3f}, {y[i]:.3f}); {100 * out.mean():.0f} % of it is outside")
+
+
+def scenario_warnings(scenario: Scenario) -> list[str]:
+    """What a valid scenario may have gone wrong in: one line each (the command line prints
+    them on stderr and into the result file).
+
+    * the start is within WALL_MARGIN (plus the footprint) of a wall;
+    * the obstacles cover the whole reference: it is accepted, but no controller can track
+      it without a collision, so the tracking figures measure only how close it gets."""
+    out = []
+    arena, robot = scenario.arena, scenario.robot
+    walls = arena.clearances(np.array(robot.start[:2]), robot.radius)[-4:]
+    if walls.min() < WALL_MARGIN:
+        out.append(f"robot.start {list(robot.start[:2])} is {walls.min():.3f} m from a wall"
+                   f" (closer than {WALL_MARGIN} m beyond the footprint): controllers with "
+                   "a safety margin start inside it")
+    if arena.obstacles:
+        _, refs = _reference_samples(scenario.reference, scenario.steps)
+        inside = arena.clearances(refs[:, :2], 0.0)[:, :len(arena.obstacles)].min(-1) < 0
+        if inside.all():
+            out.append("the obstacles cover the whole reference: every point of it lies "
+                       "inside an obstacle, so tracking it means a collision")
+    return out
 
 
 def _schema(ref_defaults: dict[str, Any]) -> dict[str, set[str]]:
