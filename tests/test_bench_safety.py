@@ -1,0 +1,93 @@
+"""`tracking bench safety` on a fast subset (a few scenarios of the regression set, few
+steps): the figures are the runs' own."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from tracking.bench.safety import REGRESSION_SET, SafetyBench, summarize
+from tracking.controllers import make_controller
+from tracking.run import run
+from tracking.scenario import load_scenario
+from tracking.sim import make_simulator
+
+SUBSET = ["gen-11-000", "gen-11-003", "gen-11-004"]  # Lissajous, CSV curve, circle
+
+
+@pytest.fixture
+def subset(tmp_path):
+    d = tmp_path / "set"
+    d.mkdir()
+    for name in SUBSET:
+        for f in REGRESSION_SET.glob(f"{name}.*"):
+            shutil.copy(f, d)
+    return d
+
+
+def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_path):
+    out = tmp_path / "s.json"
+    code, stdout, err = cli("bench", "safety", "--scenarios", subset, "--controllers",
+                            "baseline,cec", "--sims", "kinematic", "--seeds", "0-1", "--set",
+                            "time.duration=8", "--workers", "1", "--json", out)
+    assert code == 0, err
+    assert "| kinematic | cec | on |" in stdout
+    data = json.loads(out.read_text())
+    assert data["scenarios"] == [f"{n}.toml" for n in SUBSET] and data["failed"] == []
+    recs = {(r["controller"], r["filter"]): r for r in data["summary"]}
+    assert set(recs) == {("baseline", False), ("baseline", True), ("cec", False), ("cec", True)}
+    for r in recs.values():
+        assert r["runs"] == 6 and r["failed_runs"] == 0
+        assert r["runs_with_collision"] <= r["collision_steps"]
+    assert recs["baseline", False]["ratio_to_baseline"] == pytest.approx(1.0)
+    assert recs["baseline", False]["interventions"] == 0
+    assert "filter_overhead_ms" in recs["cec", True]
+    # the figures are those of the runs themselves
+    te, worst = [], np.inf
+    for name in SUBSET:
+        sc = load_scenario(subset / f"{name}.toml", {"time.duration": 8})
+        for seed in (0, 1):
+            r = run(sc, make_simulator("kinematic", sc), make_controller("cec"), seed=seed)
+            te.append(r.metrics["tracking_error"])
+            worst = min(worst, r.metrics["min_clearance"])
+    assert recs["cec", False]["mean_tracking_error"] == pytest.approx(np.mean(te))
+    assert recs["cec", False]["worst_clearance"] == pytest.approx(worst)
+
+
+def test_bench_safety_generates_its_scenarios_on_request(cli):
+    code, stdout, err = cli("bench", "safety", "--generate", "2", "--controllers", "baseline",
+                            "--sims", "kinematic,mujoco", "--seeds", "0", "--filter", "on",
+                            "--set", "time.duration=3", "--workers", "1")
+    assert code == 0, err
+    assert "2 generated (seed 0)" in stdout
+    assert "| mujoco | baseline | on | 2 |" in stdout
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--scenarios", "no-such-dir"], "--scenarios no-such-dir: not a folder"),
+    (["--controllers", "pid"], "--controllers: unknown name 'pid'"),
+    (["--set", "safety.decay=2"], "safety.decay: must be in (0, 1]"),
+    (["--set", "time.duration=-1"], "time.duration: must be > 0"),
+])
+def test_bench_safety_bad_input_is_one_line(cli, args, words):
+    code, _, err = cli("bench", "safety", *args)
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1
+
+
+def test_summary_counts_collisions_and_ratios_from_rows():
+    rows = [
+        {"task_id": str(i), "scenario": f"s{i % 2}.toml", "controller": c, "sim": "kinematic",
+         "seed": 0, "status": "ok", "safety.filter": False, "collisions": col,
+         "min_clearance": mc, "tracking_error": te, "solver_failures": 0,
+         "step_time_ms.median": 0.1, "counters.recoveries": rec}
+        for i, (c, col, mc, te, rec) in enumerate([
+            ("baseline", 3, -0.2, 100.0, 0), ("baseline", 0, 0.1, 300.0, 0),
+            ("gpi", 0, 0.05, 40.0, 2), ("gpi", 1, -0.01, 60.0, 1)])
+    ]
+    recs = {r["controller"]: r for r in summarize(rows)}
+    assert recs["baseline"]["runs_with_collision"] == 1
+    assert recs["baseline"]["collision_steps"] == 3
+    assert recs["gpi"]["ratio_to_baseline"] == pytest.approx(100.0 / 400.0)
+    assert recs["gpi"]["recoveries"] == 3 and recs["gpi"]["worst_clearance"] == -0.01
+    assert SafetyBench(scenarios=("a.toml",), controllers=("gpi",), seeds=(0, 1)).tasks()
