@@ -47,6 +47,7 @@ from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 
 ESCAPE_TIEBREAK = 0.05  # weight of where a backup ends against its worst slack
+ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally good
 
 
 @dataclass(frozen=True)
@@ -205,12 +206,13 @@ class ClearanceCheck:
         return slack
 
     def best_escape(self, x: np.ndarray, U: np.ndarray, u_prev: np.ndarray,
-                    h0: float | None = None) -> int:
+                    h0: float | None = None, nominal: np.ndarray | None = None) -> int:
         """When no control is admissible (noise pushed the robot deep into the tube): the
         index of the control that sets up the best way out: the worst slack along the step
         and its best backup, ties broken by the slack that backup ends with and the
         clearance a period straight ahead (each weighted ESCAPE_TIEBREAK, so a path through
-        an obstacle never wins by where it ends)."""
+        an obstacle never wins by where it ends); of those within ESCAPE_TOLERANCE of the
+        best, the one nearest ``nominal`` when given."""
         step, backup, end = self._slacks(x, U, u_prev, h0)
         worst = step.min(axis=-1)
         if backup.shape[-1]:
@@ -223,7 +225,12 @@ class ClearanceCheck:
         ahead = np.broadcast_to(np.array([self.u_max[0], 0.0]), U.shape)
         probe = self.model.step(end, ahead, U, self.dt)
         value = value + ESCAPE_TIEBREAK * self.clearance(probe[..., :2])
-        return int(np.argmax(value))
+        if nominal is None:
+            return int(np.argmax(value))
+        # among the ways out about as good as the best, the one nearest the nominal control
+        near = value >= value.max() - ESCAPE_TOLERANCE
+        d = (((U - nominal) / (self.u_max - self.u_min)) ** 2).sum(-1)
+        return int(np.argmin(np.where(near, d, np.inf)))
 
     def grid(self, nominal: np.ndarray | None = None) -> np.ndarray:
         """The candidate controls: the ``n_v`` × ``n_w`` grid over the ranges, plus the
@@ -293,7 +300,7 @@ class SafetyFilter(Controller):
             d = (((U - nominal) * self._scale) ** 2).sum(-1)
             i = int(np.argmin(np.where(ok, d, np.inf)))
         else:
-            i = check.best_escape(state, U, self.u_prev, h0)
+            i = check.best_escape(state, U, self.u_prev, h0, nominal)
         self.interventions += 1
         return U[i].copy()
 
