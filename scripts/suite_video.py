@@ -141,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         raise UserError(f"--task {args.task}: unknown (tasks: "
                         f"{', '.join(t for _, t in suite.ALL_TASKS)})")
     _, option_sets = parse_sets(args.set)
-    controller = make_controller(controller_name, option_sets.get(controller_name))
+    controller = make_controller(controller_name, option_sets.get(controller_name),
+                                 option_sets.get("safety"))
     env = suite.load("diffdrive", args.task, visualize_reward=True,
                      task_kwargs={"random": args.seed, "time_limit": args.time_limit})
 

@@ -43,11 +43,13 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.errors import OptionError
+from tracking.model import wrap_angle
 from tracking.plant_model import PlantModel
 from tracking.scenario import Scenario
 
 ESCAPE_TIEBREAK = 0.05  # weight of where a backup ends against its worst slack
 ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally good
+RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
 @dataclass(frozen=True)
@@ -319,30 +321,28 @@ class SafetyFilter(Controller):
 def recovery_control(check: ClearanceCheck, state: np.ndarray, u_prev: np.ndarray,
                      refs: np.ndarray, U: np.ndarray) -> np.ndarray:
     """An obstacle-aware way back to the reference: each control of ``U`` (M, 2) held for
-    ``len(refs)`` periods on the plant's model; among the admissible ones (the barrier check
-    of the first period) the one that ends nearest the reference (position, plus its
-    heading error in metres of a 0.25 m lever) while keeping clear along the swept path of
-    every period; when none is admissible, the one of best barrier score."""
-    score = check.score(state, U, u_prev)
-    ok = score >= 0.0
+    ``len(refs)`` periods on the plant's model. Among the admissible ones (the barrier
+    check of the first period), the one that ends nearest the reference ``refs[-1]``
+    (position, plus its heading error on a 0.25 m lever), with a penalty for dipping into
+    the tube and no path that collides in a later period; when none is admissible, the
+    best way out (:meth:`ClearanceCheck.best_escape`)."""
+    ok = check.score(state, U, u_prev) >= 0.0
     if not ok.any():
-        return U[int(np.argmax(score))].copy()
-    n = check.n
+        return U[check.best_escape(state, U, u_prev)].copy()
     x = np.broadcast_to(np.asarray(state, dtype=float), (len(U), 3))
     up = np.broadcast_to(u_prev, U.shape)
     worst = np.full(len(U), np.inf)
     for _ in range(len(refs)):
-        P = swept(check.model, x, U, up, check.dt, n)
+        P = swept(check.model, x, U, up, check.dt, check.n)
         worst = np.minimum(worst, check.clearance(P[..., :2]).min(-1))
         x, up = P[:, -1, :], U
     end = refs[-1]
     dist = np.hypot(x[:, 0] - end[0], x[:, 1] - end[1])
-    head = np.abs(np.angle(np.exp(1j * (x[:, 2] - end[2]))))
-    # later periods must stay out of collision and are penalised inside the margin
-    barrier = np.where(worst < 0.0, np.inf,
-                       10.0 * np.maximum(0.0, check.options.margin - worst))
+    head = np.abs(wrap_angle(x[:, 2] - end[2]))
+    barrier = np.where(worst < 0.0, np.inf, RECOVERY_BARRIER *
+                       np.maximum(0.0, float(check.tube.max()) - worst))
     J = np.where(ok, dist + 0.25 * head + barrier, np.inf)
-    if not np.isfinite(J).any():
+    if not np.isfinite(J).any():  # every admissible hold collides later: the clearest
         J = np.where(ok, -worst, np.inf)
     return U[int(np.argmin(J))].copy()
 
