@@ -138,6 +138,7 @@ def test_walls_have_their_inner_faces_on_the_bounds():
     bounds = (-2.0, 3.0, -1.0, 4.0)
     model = build_model(load_scenario("lissajous", {"arena.bounds": list(bounds),
                                                    "arena.obstacles": [],
+                                                   "reference.center": [0.5, 1.5],
                                                    "robot.start": [0.0, 0.0, 0.0]}))
     faces = []
     for name, axis, sign in zip(WALL_NAMES, (0, 0, 1, 1), (1, -1, 1, -1), strict=True):

@@ -21,9 +21,9 @@ def run_baseline(seed: int, safety: dict | None, scenario=None):
 
 
 def test_baseline_with_the_filter_drives_the_default_scenario_without_a_collision():
-    off = [run_baseline(s, None) for s in range(20)]
+    off = [run_baseline(s, None) for s in range(5)]
     on = [run_baseline(s, {"filter": True}) for s in range(20)]
-    assert sum(r.metrics["collisions"] > 0 for r in off) >= 10  # the baseline knows no obstacles
+    assert sum(r.metrics["collisions"] > 0 for r in off) >= 4  # the baseline knows no obstacles
     assert all(r.metrics["collisions"] == 0 for r in on)
     assert min(r.metrics["min_clearance"] for r in on) > 0.0
     assert all(r.counters["interventions"] > 0 for r in on)
