@@ -18,7 +18,7 @@ from tracking.controllers import CONTROLLERS, make_controller
 from tracking.errors import UserError
 from tracking.files import STDOUT, check_outputs, write_json_atomic
 from tracking.gpi.policy_file import PolicyMismatch
-from tracking.scenario import builtin_names, load_scenario
+from tracking.scenario import builtin_names, load_scenario, scenario_warnings
 from tracking.sim import SIMULATORS, make_simulator, plant_scenario
 
 
@@ -49,9 +49,13 @@ def register(sub) -> None:
                    help="print nothing on success: no summary, progress bar or message")
     p.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios",
-                       description="List the built-in scenarios with their reference and arena.")
+    s = sub.add_parser("scenarios", help="list the built-in scenarios, or generate some",
+                       description="List the built-in scenarios with their reference and "
+                       "arena; `tracking scenarios generate` writes procedural ones.")
     s.set_defaults(func=cmd_scenarios)
+    from tracking.cli.generate import register as register_generate
+
+    register_generate(s)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -64,8 +68,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
     scenario_sets, option_sets = parse_sets(args.set)
     check_option_sets(option_sets)
-    warn_unused("run", option_sets, {args.controller, args.sim} | ({"video"} if args.video
-                                                                   else set()),
+    warn_unused("run", option_sets, {args.controller, args.sim, "safety"}
+                | ({"video"} if args.video else set()),
                 f"--controller {args.controller} --sim {args.sim}"
                 + ("" if args.video else ", no --video"))
     video_options = None
@@ -74,14 +78,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         from tracking.render import VideoOptions
 
         video_options = build_options(VideoOptions, "video", option_sets.get("video"))
-    scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
+    scenario = load_scenario(args.scenario, scenario_sets)
+    warnings = scenario_warnings(scenario)
+    for line in warnings:
+        print(f"tracking run: warning: {scenario.source}: {line}", file=sys.stderr)
+    scenario = plant_scenario(args.sim, scenario)
     if args.policy is not None:
         if args.controller != "gpi":
             raise UserError("--policy: only for --controller gpi")
         if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
             raise UserError("--policy and --set gpi.policy name different files: give one")
         option_sets.setdefault("gpi", {})["policy"] = args.policy
-    controller = make_controller(args.controller, option_sets.get(args.controller))
+    controller = make_controller(args.controller, option_sets.get(args.controller),
+                                 option_sets.get("safety"))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))
     recorder, observers = None, []
@@ -107,7 +116,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         # the summary keeps out of a result file written to stdout
         print(result.summary(), file=sys.stderr if STDOUT in (args.json,) else sys.stdout)
     if args.json:
-        write_json_atomic(args.json, result.to_json())
+        data = result.to_json()
+        data["warnings"] = warnings
+        write_json_atomic(args.json, data)
     if args.plot:
         from tracking.plot import plot_run
 
