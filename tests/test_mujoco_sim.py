@@ -266,6 +266,9 @@ def test_noisy_full_speed_driving_clearance_and_contact_agree():
     arena (only the soft contact's few millimetres)."""
     sc = mujoco_scenario("lissajous", {"noise.sigma": [0.05, 0.05, 0.1],
                                        "arena.bounds": [-1.5, 1.5, -1.5, 1.5],
+                                       # a reference inside the small arena (it is not
+                                       # tracked here: the commands are random)
+                                       "reference.kind": "circle", "reference.radius": 1.0,
                                        "arena.obstacles": [[0.6, 0.6, 0.3]],
                                        "robot.start": [0.0, 0.0, 0.0]})
     sim = MujocoSimulator(sc, noise=True)

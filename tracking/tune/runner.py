@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -57,8 +58,10 @@ class Runner:
         return [run_task(t) for t in tasks]
 
     def _start_ray(self) -> None:
-        if self.address is None:
-            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        from tracking.sweep.execute import LOCAL_RAY_ENV, _start_local_ray
+
+        if self.address is None and "ray" not in sys.modules:
+            os.environ[LOCAL_RAY_ENV] = "0"
         try:
             import ray
         except ImportError:
@@ -66,13 +69,12 @@ class Runner:
                             "(pip install 'tracking[ray]')") from None
         self._ray = ray
         if not ray.is_initialized():
-            kwargs: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False,
+            kwargs: dict[str, Any] = {"log_to_driver": False,
                                       "logging_level": logging.WARNING,  # our own progress
                                       "runtime_env": {"env_vars": dict(THREAD_ENV)}}
-            if self.address is None:  # a local instance on loopback only
-                kwargs.update(num_cpus=self.workers, _node_ip_address="127.0.0.1")
+            if self.address is None:  # a local instance on loopback only, checked
+                _start_local_ray(ray, self.workers, kwargs)
             else:
-                kwargs["address"] = self.address
-            ray.init(**kwargs)
+                ray.init(address=self.address, include_dashboard=False, **kwargs)
             self._ray_started = True
         self._remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
