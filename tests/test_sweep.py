@@ -285,3 +285,11 @@ def test_report_legend_names_each_other_key_with_its_value():
     assert legend_label("cec / kinematic", ["cost.R", "cost.q"], [1, 10]) == \
         "cec / kinematic (cost.R = 1, cost.q = 10)"
     assert legend_label("cec / kinematic", [], []) == "cec / kinematic"
+
+
+def test_safety_options_are_not_reported_unused(cli, tmp_path):
+    code, _, err = cli("sweep", "--controllers", "baseline", "--sims", "kinematic",
+                       "--seeds", "0", "--set", "time.duration=2", "--set", "safety.filter=true",
+                       "--out", tmp_path / "s", "--quiet")
+    assert code == 0, err
+    assert "not used" not in err

@@ -77,7 +77,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     sims = parse_names(args.sims, SIMULATORS, "--sims")
     for ns, values in parse_sets([f"{k}=1" for k, _ in grid])[1].items():  # swept keys
         option_sets.setdefault(ns, {}).update(values)
-    warn_unused("sweep", option_sets, {*controllers, *sims},
+    warn_unused("sweep", option_sets, {*controllers, *sims, "safety"},
                 f"--controllers {','.join(controllers)} --sims {','.join(sims)}")
     spec = SweepSpec(
         scenario=args.scenario, grid=grid, controllers=controllers, sims=sims,
