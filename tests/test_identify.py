@@ -139,3 +139,20 @@ def test_mujoco_controllers_do_not_collide_under_noise(controller, mujoco_ident)
         assert res.metrics["collisions"] == 0, (controller, seed)
         assert res.metrics["min_clearance"] > 0.0
         assert res.controller_info.get("model", {"name": "identified"})["name"] == "identified"
+
+
+def test_the_first_mujoco_run_says_it_fits_the_model_unless_quiet(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    args = [sys.executable, "-m", "tracking", "run", "--sim", "mujoco", "--controller",
+            "baseline", "--set", "time.duration=1"]
+    quiet = subprocess.run([*args, "--quiet"], capture_output=True, text=True, env=env)
+    assert quiet.returncode == 0 and quiet.stderr == ""
+    assert len(list((tmp_path / "cache" / "tracking" / "identified").glob("*.json"))) == 1
+    env["XDG_CACHE_HOME"] = str(tmp_path / "cache2")
+    loud = subprocess.run(args, capture_output=True, text=True, env=env)
+    assert loud.returncode == 0
+    assert "fitting the MuJoCo plant's prediction model" in loud.stderr

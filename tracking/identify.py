@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import math
 import os
-import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -426,10 +426,11 @@ def identified(scenario=None, timestep: float | None = None, scene_xml=None,
                 _MEMO[fp] = ident
                 return ident
         except Exception as exc:  # a damaged cache entry is ours: say so and refit
-            print(f"identify: ignoring cached model {path}: {exc}", file=sys.stderr)
+            logging.getLogger("tracking").warning(
+                f"identify: ignoring cached model {path}: {exc}")
     if not quiet:
-        print(f"identify: fitting the MuJoCo plant's prediction model (once; cached in "
-              f"{path})", file=sys.stderr)
+        logging.getLogger("tracking").info(
+            f"identify: fitting the MuJoCo plant's prediction model (once; cached in {path})")
     ident = identify(scenario, timestep, scene_xml)
     if cache:
         save(ident, path)
