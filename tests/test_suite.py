@@ -422,7 +422,8 @@ def test_rollout_of_the_baseline_on_noisy_lissajous_is_the_run_loops_run():
 
 
 def test_rollout_drives_normalised_tasks_through_the_action_mapping():
-    env = suite.load("diffdrive", "circle_normalised", task_kwargs={"time_limit": 15.0})
+    env = suite.load("diffdrive", "circle_normalised",
+                     task_kwargs={"time_limit": 15.0, "random": 0})  # a fixed random start
     result = suite.rollout(env, make_controller("baseline"))
     assert np.all(np.abs(result.actions) <= 1.0)
     np.testing.assert_allclose(result.controls, result.scenario.robot.u_min + 0.5 * (
