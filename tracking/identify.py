@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from tracking.model import _join, _split, wrap_angle
+from tracking.model import _join, _lib, _split, wrap_angle
 from tracking.plant_model import PlantModel
 
 FORMAT = "tracking-identified-model/1"
@@ -71,10 +71,7 @@ class ActuatedUnicycle(PlantModel):
     swept = True  # type: ignore[misc]
 
     def params(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items()}
-
-    def __hash__(self) -> int:
-        return hash(tuple(self.params().values()))
+        return asdict(self)
 
     # ------------------------------------------------------------------ dynamics
 
@@ -92,8 +89,6 @@ class ActuatedUnicycle(PlantModel):
                 0.5 * (tR - tL) / self.J_delta)
 
     def path(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> list:
-        from tracking.model import _lib
-
         px, py, th = _split(x, 3)
         v, om = _split(u, 2)
         if u_prev is None:  # no history: the wheels at the command (a held command)
@@ -364,9 +359,33 @@ class Identification:
 
 def plant_fingerprint(scenario=None, timestep: float | None = None, scene_xml=None) -> str:
     """The hash of the compiled identification world (MJB bytes, physics timestep set) and
-    the control period: what the identified model depends on."""
-    sim = _plant(identification_scenario(scenario), scene_xml, timestep)
-    return _fingerprint_of(sim)
+    the control period: what the identified model depends on. Compiling the world takes a
+    few ms, so it is done once per set of inputs (the model files' bytes included): every
+    MuJoCo run asks for its model."""
+    key = _inputs_key(scenario, timestep, scene_xml)
+    if key not in _FINGERPRINTS:
+        sim = _plant(identification_scenario(scenario), scene_xml, timestep)
+        _FINGERPRINTS[key] = _fingerprint_of(sim)
+    return _FINGERPRINTS[key]
+
+
+_FINGERPRINTS: dict[tuple, str] = {}
+
+
+def _inputs_key(scenario, timestep: float | None, scene_xml) -> tuple:
+    """What the compiled identification world is made of: the bytes of the MJCF files
+    beside the scene (it includes the robot from there), MuJoCo's version, the physics
+    timestep, and the scenario's control period and control box."""
+    from tracking._mujoco import mujoco
+    from tracking.world import SCENE_XML
+
+    folder = Path(SCENE_XML if scene_xml is None else scene_xml).resolve().parent
+    files = hashlib.sha256()
+    for f in sorted(folder.glob("*.xml")):
+        files.update(f.name.encode() + b"\0" + f.read_bytes())
+    problem = None if scenario is None else (scenario.dt, tuple(scenario.robot.v_range),
+                                             tuple(scenario.robot.w_range))
+    return (str(folder), files.hexdigest(), mujoco.__version__, timestep, problem)
 
 
 def _fingerprint_of(sim) -> str:
