@@ -16,6 +16,7 @@ from tracking.cli import main
 from tracking.controllers import make_controller
 from tracking.controllers.cec import CecController, CecOptions
 from tracking.controllers.cec_naive import NaiveCecController
+from tracking.model import error_state
 from tracking.run import run
 from tracking.scenario import load_scenario
 from tracking.sim.kinematic import KinematicSimulator
@@ -227,6 +228,8 @@ def test_report_method_and_project_cec_agree_on_the_first_control(scenario):
     ("cec.max_iter=0", "cec.max_iter: must be >= 1"),
     ("cec.slack_penalty=0", "cec.slack_penalty: must be > 0"),
     ("cec.horizon=2.5", "cec.horizon: must be an integer"),
+    ("cec.chance_eps=0.7", "cec.chance_eps: must be in [0, 0.5)"),
+    ("cec.chance_stages=0", "cec.chance_stages: must be >= 1"),
 ])
 def test_bad_option_exits_2_with_one_clear_line(capsys, setting, words):
     code = main(["run", "--controller", "cec", "--no-noise", "--set", setting])
@@ -342,3 +345,65 @@ def test_rescue_solver_is_built_in_reset_not_in_a_timed_step():
     ctrl.reset(sc)
     assert ctrl.problem._rescue is not None
     assert CecController(CecOptions(horizon=7, rescue=False)).options.rescue is False
+
+
+def test_a_guess_gets_the_least_slacks_that_satisfy_every_constraint():
+    """An escape guess is a plan of the NLP itself: the model's rollout, with each stage's
+    slack the least that satisfies all of that stage's constraints (swept-path points
+    included). Evaluated through the NLP's own constraint function."""
+    sc = load_scenario("lissajous", {"robot.start": [1.0, 1.3, 1.5708]})  # facing C2
+    ctrl = CecController(CecOptions(path_points=2))
+    ctrl.reset(sc)
+    pb = ctrl.problem
+    state = np.array(sc.robot.start)
+    ref = ctrl.window(0)
+    e0 = error_state(state, ref[0])
+    p = np.concatenate([e0, ref.ravel(), np.zeros(2)])
+    U = np.tile([sc.robot.v_range[1], 0.0], (pb.T, 1))
+    w = ctrl._cold(e0, ref, U, p)
+    g = pb._constraints(w, p).full().ravel()
+    assert pb.violation(w, g) < 1e-9
+    s = pb.split(w)[2]
+    assert s.max() > 0.05  # the guess drives through constraints: slacks are needed
+    for i in np.flatnonzero(s > 0):  # and none is larger than it must be
+        w2 = w.copy()
+        w2[pb.nu + pb.ne + i] -= 1e-6
+        assert pb.violation(w2, pb._constraints(w2, p).full().ravel()) > 0
+
+
+def test_cec_on_mujoco_escapes_beside_the_obstacle_its_circle_runs_through():
+    """Regression scenario gen-11-006, MuJoCo, seed 0: the circle runs through an obstacle
+    of 0.48 m, and CEC parks beside it turning on the spot. Its escape plans were cheaper
+    by half, but IPOPT stopped at its iteration limit from every one of them, so they were
+    dropped, and the noise walked the robot into the obstacle (13 collision steps,
+    `tracking_error` 132, measured). The guess itself is now kept when it is cheaper."""
+    from tracking.sim import make_simulator, plant_scenario
+
+    sc = plant_scenario("mujoco", load_scenario("tracking/scenarios/generated/gen-11-006.toml"))
+    sim = make_simulator("mujoco", sc, noise=True)
+    ctrl = make_controller("cec", {})
+    r = run(sc, sim, ctrl, seed=0)
+    assert r.metrics["collisions"] == 0
+    assert r.controller_info["escapes"] >= 1
+    assert r.metrics["tracking_error"] < 100
+
+
+def test_the_chance_tightening_grows_with_the_noise_until_its_last_stage():
+    """z·σ·(√min(t, S) − 1): nothing at stage 1 (the margin covers one step's noise), then
+    growing with σ and with 1 − ε, constant after S."""
+    sc = load_scenario("lissajous")
+    opts = CecOptions(chance_eps=1e-3, chance_stages=3)
+    ctrl = CecController(opts)
+    ctrl.reset(sc)
+    pb = ctrl.problem
+    tight = [pb.tightening(sc, t) for t in pb.stages]
+    assert tight[0] == 0.0 and tight[1] > 0 and tight[2] > tight[1]
+    assert all(x == tight[2] for x in tight[2:])
+    z = 3.090232  # the normal quantile of 1 - 1e-3
+    assert tight[2] == pytest.approx(z * 0.04 * (math.sqrt(3) - 1), rel=1e-5)
+    noisier = load_scenario("lissajous", {"noise.sigma": [0.08, 0.08, 0.004]})
+    assert pb.tightening(noisier, 3) == pytest.approx(2 * tight[2])
+    assert CecController(CecOptions(chance_eps=1e-2)).options.chance_eps == 1e-2
+    looser = CecController(CecOptions(chance_eps=1e-2, chance_stages=3))
+    looser.reset(sc)
+    assert 0 < looser.problem.tightening(sc, 3) < tight[2]

@@ -36,6 +36,7 @@ an out-of-range control.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any, Literal
 
 import casadi as ca
@@ -91,6 +92,11 @@ class CecOptions:
     # Parked inside the margin (plans that stand still there for ESCAPE_AFTER steps):
     # solve again from turn-away-then-drive guesses and keep the cheapest solution.
     escape: bool = True
+    # Chance-constraint tightening: the margin of stage t grows by z·σ·(√min(t, S) − 1),
+    # σ the scenario's position noise, z the normal quantile of 1 − chance_eps, S
+    # chance_stages (the open-loop spread of a plan that the next solves correct); 0: off.
+    chance_eps: float = 0.0
+    chance_stages: int = 3
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -115,6 +121,11 @@ class CecOptions:
         if not -1 <= self.path_points <= 8:
             raise OptionError("path_points", f"must be in -1..8 (-1: by plant), "
                               f"got {self.path_points}")
+        if not (np.isfinite(self.chance_eps) and 0.0 <= self.chance_eps < 0.5):
+            raise OptionError("chance_eps", f"must be in [0, 0.5) (0: no tightening), "
+                              f"got {self.chance_eps}")
+        if self.chance_stages < 1:
+            raise OptionError("chance_stages", f"must be >= 1, got {self.chance_stages}")
         for key in ("tol", "feasibility_tol"):
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
@@ -178,10 +189,10 @@ class CecProblem:
             nxt = E[:, t] + ref[:, t + 1]
             inside.append([pose + (i / (n_path + 1)) * (nxt - pose)
                            for i in range(1, n_path + 1)])
-        pad = sc.robot.radius + options.margin
         xmin, xmax, ymin, ymax = sc.arena.bounds
         cons = []
         for i, t in enumerate(self.stages):
+            pad = sc.robot.radius + options.margin + self.tightening(scenario, t)
             x, y = errs[t][0] + ref[0, t], errs[t][1] + ref[1, t]
             cons += [x - (xmin + pad) + s[i], (xmax - pad) - x + s[i],
                      y - (ymin + pad) + s[i], (ymax - pad) - y + s[i]]
@@ -212,6 +223,7 @@ class CecProblem:
             self._gn_hessian = ca.Function("cec_gn", [w, p, lf, lg],
                                            [ca.triu(lf * ca.hessian(f, w)[0])])
         self._objective = ca.Function("cec_f", [w, p], [f])
+        self._constraints = ca.Function("cec_g", [w, p], [g])
         self._rescue: ca.Function | None = None
         self.solver_name = options.solver
         if options.solver == "auto":
@@ -239,6 +251,19 @@ class CecProblem:
                                   "print_info": False, "error_on_fail": False,
                                   "max_iter": QP_MAX_ITER},
             })
+
+    def tightening(self, scenario: Scenario, t: int) -> float:
+        """The chance constraint's extra margin at stage t [m]: z·σ·(√min(t, S) − 1). The
+        margin itself covers one step's noise; a plan's later stages carry the spread of
+        several, up to S (``chance_stages``): beyond that the next solves correct it, and
+        an open-loop √t closes the generated set's narrow passages (measured: tracking
+        +41 % in MuJoCo)."""
+        eps = self.options.chance_eps
+        if eps <= 0:
+            return 0.0
+        z = NormalDist().inv_cdf(1.0 - eps)
+        sigma = max(scenario.noise.sigma[:2])
+        return z * sigma * (np.sqrt(min(t, self.options.chance_stages)) - 1.0)
 
     def _hessian_option(self) -> dict:
         """The Gauss-Newton Hessian (the cost's curvature only) for the solver, if chosen."""
@@ -276,6 +301,17 @@ class CecProblem:
     def objective(self, w: np.ndarray, p: np.ndarray) -> float:
         """The NLP's cost at ``w`` for parameters ``p``."""
         return float(self._objective(w, p))
+
+    def with_feasible_slacks(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``w`` with each stage's slack the least that satisfies all of that stage's
+        inequality constraints (the stages, walls and swept-path points)."""
+        w = w.copy()
+        if not self.ns:
+            return w
+        w[self.nu + self.ne:] = 0.0
+        g = self._constraints(w, p).full().ravel()[self.n_dyn:].reshape(-1, self.n_per_stage)
+        w[self.nu + self.ne:] = np.maximum(0.0, -g.min(axis=1))
+        return w
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w``."""
@@ -372,9 +408,11 @@ class CecController(Controller):
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
-    def _cold(self, e0: np.ndarray, ref: np.ndarray, U: np.ndarray | None = None) -> np.ndarray:
+    def _cold(self, e0: np.ndarray, ref: np.ndarray, U: np.ndarray | None = None,
+              p: np.ndarray | None = None) -> np.ndarray:
         """A guess that needs no history: the robot standing still (v = 0, ω = 0, or the
-        nearest allowed values) with the slacks that makes feasible. Unlike a guess on
+        nearest allowed values) with the slacks that makes feasible (all constraints,
+        the swept path's included, when the parameters ``p`` are given). Unlike a guess on
         the reference (which runs 0.3 m inside C1), it starts the solver outside the
         obstacles, away from plans that cut through them. ``U`` (T, 2): other controls."""
         pb, sc = self.problem, self.scenario
@@ -390,7 +428,8 @@ class CecController(Controller):
         if pb.stages:
             pad = sc.robot.radius + self.options.margin
             slack = np.maximum(0.0, -sc.arena.clearance(poses[pb.stages, :2], pad))
-        return np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), slack])
+        w = np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), slack])
+        return w if p is None else pb.with_feasible_slacks(w, p)
 
     # ------------------------------------------------------------------ control
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -401,21 +440,25 @@ class CecController(Controller):
             return self._fallback(ref, None)
         warm = self._w is not None and self.options.warm_start
         p = np.concatenate([e0, ref.ravel(), self._u_prev])
+        zeros_x, zeros_g = np.zeros(pb.nw), np.zeros(pb.ng)
+
+        def cold() -> np.ndarray:
+            return self._cold(e0, ref, None, p)
+
         if warm:
             result = self._solve(*self._shifted(ref, e0[2]), p=p)
             if result is None:
                 # The warm start led the solver astray (seen when noise moves the robot
                 # into the margin): a retry from a cold start.
                 self.retries += 1
-                result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+                result = self._solve(cold(), zeros_x, zeros_g, p=p)
         elif self.options.warm_start and self.options.rescue:
             result = None  # the first call: IPOPT below handles a cold start best
         else:
-            result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+            result = self._solve(cold(), zeros_x, zeros_g, p=p)
         if result is None and self.options.rescue:
             self.rescues += int(warm)
-            result = self._solve(self._cold(e0, ref), np.zeros(pb.nw), np.zeros(pb.ng), p=p,
-                                 rescue=True)
+            result = self._solve(cold(), zeros_x, zeros_g, p=p, rescue=True)
         if result is None:
             return self._fallback(ref, e0[2])
         parked = self.options.escape and self._parked(result[0], state)
@@ -477,11 +520,16 @@ class CecController(Controller):
         pb = self.problem
         best, best_f = result, pb.objective(result[0], p)
         for U in self._escape_guesses(state):
-            cand = self._solve(self._cold(e0, ref, U), np.zeros(pb.nw), np.zeros(pb.ng), p=p)
-            if cand is not None:
-                f = pb.objective(cand[0], p)
+            w0 = self._cold(e0, ref, U, p)
+            cand = self._solve(w0, np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+            # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
+            # that satisfy every constraint): when the solver stops short from it (seen:
+            # the iteration limit on every escape of a parked MuJoCo run), it is kept.
+            for w, lam_x, lam_g in ([cand] if cand is not None else []) + \
+                    [(w0, np.zeros(pb.nw), np.zeros(pb.ng))]:
+                f = pb.objective(w, p)
                 if f < best_f - 1e-9:
-                    best, best_f = cand, f
+                    best, best_f = (w, lam_x, lam_g), f
         self.escapes += int(best is not result)
         return best
 
