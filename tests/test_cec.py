@@ -35,12 +35,13 @@ REPORT_TABLE = [
     (0.9, 40.0, 20.0, 2.0, 108.90),
 ]
 
-# Regression ceilings of the default controller on the default scenario (measured: noise
-# off 48.6 / 0.115 m; noise on, seeds 0-2, 57.1-59.3). They guard against regressions;
-# they are not the issue's targets (35 and 50), which this controller does not reach.
-NOISE_OFF_TRACKING_CEILING = 50.0
+# Regression ceilings of the default controller on the default scenario, with the tuned
+# defaults (measured: noise off 30.2 / 0.113 m; noise on, seeds 0-2, 44.1-45.7; before
+# tuning 48.6 and 57.1-59.3). They guard against regressions; they are not the tuning
+# issue's targets (25 noise off, 40 noise on over 20 seeds), which are not reached.
+NOISE_OFF_TRACKING_CEILING = 32.0
 NOISE_OFF_RMSE_CEILING = 0.12
-NOISE_ON_TRACKING_CEILING = 63.0
+NOISE_ON_TRACKING_CEILING = 48.0
 
 
 @pytest.fixture(scope="module")
@@ -299,6 +300,9 @@ radius = 0.55
 speed = 0.1
 [arena]
 obstacles = [[0.0, 0.0, 0.5]]
+[cost]
+R = 1.0
+heading = "report"
 """
 
 
@@ -320,13 +324,15 @@ def test_cec_escapes_when_parked_inside_its_margin_under_noise(write_scenario):
     steps over seeds 0-4, measured); with it the parks are short and collisions rare (1
     step, measured). The escape does not make the margin noise-proof: a robot tracking
     this close can still be pushed in by a single 3σ draw, and an escape guess is kept
-    only when it is cheaper for the NLP."""
+    only when it is cheaper for the NLP. Measured with the report's cost and no chance
+    tightening, where the blind spot was found; the tuned defaults park less (4 steps at
+    most without the escape)."""
     sc = load_scenario(write_scenario(PARKED))
     sim = KinematicSimulator(sc, noise=True)
     pad = sc.robot.radius + CecOptions().margin
     parks, hits, escapes = {}, {}, 0
     for escape in (False, True):
-        ctrl = make_controller("cec", {"escape": escape})
+        ctrl = make_controller("cec", {"escape": escape, "chance_eps": 0.0})
         results = [run(sc, sim, ctrl, seed=s) for s in range(5)]
         parks[escape] = max(_longest_park(r, pad) for r in results)
         hits[escape] = sum(r.metrics["collisions"] for r in results)

@@ -127,7 +127,9 @@ def test_small_grid_tracks_the_default_scenario_without_collisions(small_policy)
         ctrl = make_controller("gpi", {"policy": str(path)})
         r = run(scenario, make_simulator("kinematic", scenario, noise=True), ctrl, seed=seed)
         assert r.metrics["collisions"] == 0
-        assert r.metrics["tracking_error"] < 65.0  # measured 56.7-59.6; the baseline ~380
+        # a regression ceiling: measured 50.2-51.9 with the tuned defaults (56.7-59.6 with
+        # the report's cost); the baseline ~380
+        assert r.metrics["tracking_error"] < 55.0
         assert r.metrics["solver_failures"] == 0
 
 
@@ -443,7 +445,9 @@ def spread():
     with noise spreading it over several nodes per axis."""
     scenario = load_scenario("circle", {
         "reference.radius": 0.5, "reference.center": [0.0, 0.0], "robot.start": [0.5, 0, 1.6],
-        "reference.speed": 2 * math.pi * 0.5 / 4.0, "noise.sigma": [0.15, 0.12, 0.3]})
+        "reference.speed": 2 * math.pi * 0.5 / 4.0, "noise.sigma": [0.15, 0.12, 0.3],
+        # a control cost (R = I, up to 2 here) well above the Monte Carlo check's error
+        "cost.R": 1.0})
     assert scenario.reference.period_steps == 8
     return Problem(scenario, GPIOptions(n_xy=9, xy_half_width=1.0, xy_center_spacing=0.2,
                                         n_theta=8, theta_center_spacing=0.6, n_v=3, n_w=3,
@@ -492,15 +496,23 @@ def test_q_values_match_monte_carlo_expected_cost(spread):
         Q = tiny.q_values(t, k, tiny.blend(t, V[n]), vfar)  # (nx, ny, nv, nw)
         e = np.array([g.x[i], g.y[j], g.theta[k]])
         clearance = sc.arena.clearance(e[:2] + refs[t, :2], sc.robot.radius)
-        penalty = tiny.options.collision_penalty * float(clearance < 0)
+        o = tiny.options  # the penalty ramps from 0 at `margin` clearance to full at 0
+        frac = np.clip((o.margin - clearance) / o.margin, 0, 1) if o.margin > 0 else \
+            float(clearance < 0)
+        penalty = o.collision_penalty * float(frac)
         for a in range(len(g.v)):
             for b in range(len(g.w)):
                 u = np.array([g.v[a], g.w[b]])
                 joint, p_out = _monte_carlo_next(tiny, t, i, j, k, u, seed=a * 10 + b)
-                expected = (float(terminal_cost(e, sc.cost.Q_matrix, sc.cost.q)) + penalty
+                expected = (float(terminal_cost(e, sc.cost.Q_matrix, sc.cost.q,
+                                                sc.cost.heading)) + penalty
                             + float(control_cost(u, sc.cost.R_matrix))
                             + sc.cost.gamma * (np.sum(joint * V[n]) + p_out * vfar))
-                assert Q[i, j, a, b] == pytest.approx(expected, rel=0.01, abs=0.3)
+                # the sample's own error: the far state's share (worth vfar ~ 1000) is
+                # a binomial estimate, the values' mean one over 100,000 draws of U(0, 50)
+                se = sc.cost.gamma * (vfar * math.sqrt(p_out * (1 - p_out) / 100_000)
+                                      + 50 / math.sqrt(12 * 100_000))
+                assert Q[i, j, a, b] == pytest.approx(expected, rel=0.01, abs=max(0.3, 4 * se))
 
 
 def test_gpi_pushed_off_its_grid_next_to_an_obstacle_recovers_without_a_collision():

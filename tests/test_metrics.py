@@ -81,7 +81,8 @@ def test_cost_is_the_discounted_sum_of_stage_costs(sc):
     e = np.column_stack([states[:2, :2], np.array([0.0, -math.pi])])
     expected = stage_cost(e[0], controls[0], Q, q, R) + g * stage_cost(e[1], controls[1], Q, q, R)
     assert discounted_cost(sc, states, refs, controls) == pytest.approx(expected)
-    assert expected == pytest.approx(10 + 1 + 0.9 * (40 + 10 * 4 + 1.25))
+    # the default cost: Q = 10I, q = 10 with the wrapped heading 1 − cos θ̃, R = 0.1I
+    assert expected == pytest.approx(10 + 0.1 + 0.9 * (40 + 10 * 2 + 0.125))
 
 
 def test_step_times_are_reported_in_milliseconds(sc):

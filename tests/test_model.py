@@ -66,14 +66,17 @@ def test_stage_cost_is_the_reports_quadratic_form():
     e, u = np.array([0.2, -0.1, 0.5]), np.array([0.6, 0.3])
     Q, R = np.array([[10.0, 2.0], [2.0, 4.0]]), np.eye(2) * 3.0
     expected = e[:2] @ Q @ e[:2] + 20.0 * (1 - math.cos(0.5)) ** 2 + u @ R @ u
-    assert math.isclose(stage_cost(e, u, Q, 20.0, R), expected, rel_tol=1e-14)
-    assert math.isclose(terminal_cost(e, Q, 20.0), expected - u @ R @ u, rel_tol=1e-14)
+    assert math.isclose(stage_cost(e, u, Q, 20.0, R, "report"), expected, rel_tol=1e-14)
+    assert math.isclose(terminal_cost(e, Q, 20.0, "report"), expected - u @ R @ u,
+                        rel_tol=1e-14)
 
 
 def test_heading_cost_is_periodic_and_largest_facing_backwards():
     th = np.array([0.0, 2 * math.pi, math.pi, -math.pi])
-    c = heading_cost(np.column_stack([np.zeros(4), np.zeros(4), th]), 1.0)
-    np.testing.assert_allclose(c, [0.0, 0.0, 4.0, 4.0], atol=1e-12)
+    e = np.column_stack([np.zeros(4), np.zeros(4), th])
+    np.testing.assert_allclose(heading_cost(e, 1.0, "report"), [0.0, 0.0, 4.0, 4.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(heading_cost(e, 1.0), [0.0, 0.0, 2.0, 2.0], atol=1e-12)
 
 
 def test_wrapped_heading_form_is_quadratic_near_zero_and_the_report_form_quartic():

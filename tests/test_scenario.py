@@ -9,8 +9,8 @@ from tracking.errors import ScenarioError
 from tracking.scenario import load_scenario, parse_value
 
 
-def test_builtin_lissajous_is_the_reports_problem():
-    sc = load_scenario("lissajous")
+def test_builtin_report_scenario_is_the_reports_problem():
+    sc = load_scenario("report")
     assert (sc.dt, sc.steps) == (0.5, 240)
     assert sc.robot.start == (1.5, 0.0, math.pi / 2)
     assert sc.robot.v_range == (0.0, 1.0) and sc.robot.w_range == (-1.0, 1.0)
@@ -18,7 +18,7 @@ def test_builtin_lissajous_is_the_reports_problem():
     assert sc.arena.bounds == (-3.0, 3.0, -3.0, 3.0)
     assert sc.arena.obstacles == ((-2.0, -2.0, 0.5), (1.0, 2.0, 0.5))
     np.testing.assert_array_equal(sc.cost.Q_matrix, 10 * np.eye(2))
-    assert (sc.cost.q, sc.cost.gamma) == (10.0, 0.9)
+    assert (sc.cost.q, sc.cost.gamma, sc.cost.heading) == (10.0, 0.9, "report")
     np.testing.assert_array_equal(sc.cost.R_matrix, np.eye(2))
     ref = sc.reference
     assert (ref.kind, ref.A, ref.B, ref.delta) == ("lissajous", 2.0, 2.0, math.pi / 2)
@@ -57,13 +57,24 @@ def test_fingerprint_changes_with_the_problem_but_not_the_name(write_scenario):
     assert load_scenario("lissajous", {"cost.q": 11}).fingerprint() != base.fingerprint()
 
 
+def test_builtin_lissajous_is_the_reports_problem_with_the_tuned_cost():
+    """The default scenario: the report's problem (the `report` scenario's every table
+    but the cost) with the tuned cost, R = 0.1I and the wrapped heading term."""
+    sc, report = load_scenario("lissajous"), load_scenario("report")
+    np.testing.assert_array_equal(sc.cost.Q_matrix, 10 * np.eye(2))
+    np.testing.assert_array_equal(sc.cost.R_matrix, 0.1 * np.eye(2))
+    assert (sc.cost.q, sc.cost.gamma, sc.cost.heading) == (10.0, 0.9, "wrapped")
+    assert load_scenario("lissajous", {"cost.R": 1.0, "cost.heading": "report"}
+                         ).to_dict()["cost"] == report.to_dict()["cost"]
+
+
 def test_heading_form_is_part_of_the_fingerprint():
     base = load_scenario("lissajous")
-    assert base.cost.heading == "report"
-    wrapped = load_scenario("lissajous", {"cost.heading": "wrapped"})
-    assert wrapped.cost.heading == "wrapped"
-    assert wrapped.fingerprint() != base.fingerprint()
-    assert load_scenario("lissajous", {"cost.heading": "report"}).fingerprint() == \
+    assert base.cost.heading == "wrapped"
+    other = load_scenario("lissajous", {"cost.heading": "report"})
+    assert other.cost.heading == "report"
+    assert other.fingerprint() != base.fingerprint()
+    assert load_scenario("lissajous", {"cost.heading": "wrapped"}).fingerprint() == \
         base.fingerprint()
 
 

@@ -97,7 +97,9 @@ HEADING_FORMS = {
     "report": lambda c: (1.0 - c) ** 2,
     "wrapped": lambda c: 1.0 - c,
 }
-DEFAULT_HEADING = "report"
+# The project's default form (the tuned defaults, README "Tuned defaults"); the report's
+# is "report", kept by the built-in `report` scenario.
+DEFAULT_HEADING = "wrapped"
 
 
 def heading_cost(e: Any, q: float, heading: str = DEFAULT_HEADING):

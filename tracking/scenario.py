@@ -79,7 +79,9 @@ class ArenaConfig:
 class CostConfig:
     Q: tuple[tuple[float, float], tuple[float, float]] = ((10.0, 0.0), (0.0, 10.0))
     q: float = 10.0
-    R: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
+    # R = 0.1·I and the wrapped heading term: the tuned defaults (README "Tuned defaults");
+    # the report's R = I and heading "report" are the built-in `report` scenario's.
+    R: tuple[tuple[float, float], tuple[float, float]] = ((0.1, 0.0), (0.0, 0.1))
     gamma: float = 0.9
     heading: str = DEFAULT_HEADING  # the heading term's form: a key of model.HEADING_FORMS
 
@@ -240,7 +242,7 @@ def scenario_from_dict(
     cost = CostConfig(
         Q=r.spd_matrix("cost", "Q", 10.0),
         q=r.number("cost", "q", 10.0, positive=True, at_most=MAX_WEIGHT),
-        R=r.spd_matrix("cost", "R", 1.0),
+        R=r.spd_matrix("cost", "R", CostConfig.R[0][0]),
         gamma=r.number("cost", "gamma", 0.9),
         heading=r.get("cost", "heading", DEFAULT_HEADING, str),
     )

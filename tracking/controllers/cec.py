@@ -95,7 +95,7 @@ class CecOptions:
     # Chance-constraint tightening: the margin of stage t grows by z·σ·(√min(t, S) − 1),
     # σ the scenario's position noise, z the normal quantile of 1 − chance_eps, S
     # chance_stages (the open-loop spread of a plan that the next solves correct); 0: off.
-    chance_eps: float = 0.0
+    chance_eps: float = 1e-3
     chance_stages: int = 3
 
     def __post_init__(self):

@@ -42,7 +42,9 @@ class GPIOptions:
     n_w: int = 11
     noise_band: float = 3.0  # Gaussian spread truncated at ± this many σ per axis
     # --- safety and leaving the grid
-    margin: float = 0.0  # [m] clearance below which the collision penalty ramps up (0: a step)
+    # [m] clearance below which the collision penalty ramps up (0: a step). 0.1: MuJoCo's
+    # regression set, seeds 0-1, 11 -> 1 runs with a collision (0.05: 4), README "Tuned".
+    margin: float = 0.1
     collision_penalty: float = 200.0  # stage cost at zero clearance and below
     far_cost: float = 100.0  # stage cost per step in the absorbing "off the grid" state
     # --- generalized policy iteration

@@ -421,7 +421,7 @@ class Track(base.Task):
         self._u_min = scenario.robot.u_min.astype(float)
         self._u_max = scenario.robot.u_max.astype(float)
         c = scenario.cost
-        self._cost = (c.Q_matrix, c.q, c.R_matrix)
+        self._cost = (c.Q_matrix, c.q, c.R_matrix, c.heading)
         self._k = 0
         self.stage_cost = 0.0  # ℓ(e_k, u_k) of the last step (0 before the first)
         self.control = np.zeros(2)  # (v, ω) applied in the last step [m/s, rad/s]
