@@ -5,6 +5,7 @@ scenario and on the held-out generated scenarios, both plants, noise on.
 
     python scripts/tuned_table.py [--default-seeds 0-19] [--held-out-seeds 0-4]
         [--controllers cec,gpi] [--sims kinematic,mujoco] [--workers 2] [--update-readme]
+        [--set KEY=VALUE ...]   (for both sides, e.g. time.duration=10 for a quick check)
 
 The held-out set is the regression set's second half (gen-11-015 ... gen-11-029); the
 tuning studies saw the default scenario and the first half only.
@@ -18,6 +19,7 @@ import statistics
 from _tables import ROOT, machine, splice_readme
 
 from tracking.bench.safety import SafetyBench, run_tasks, scenario_files
+from tracking.scenario import parse_value
 from tracking.sweep import parse_seeds
 
 # The defaults before tuning, as --set items: the report's cost (the built-in `report`
@@ -34,7 +36,8 @@ HELD_OUT = slice(15, None)  # the regression set's files 15..29
 def measure(scenarios: list[str], controllers: tuple[str, ...], sims: tuple[str, ...],
             seeds: tuple[int, ...], fixed: tuple, workers: int) -> dict:
     """(controller, sim) -> mean tracking_error, runs with a collision, runs, failed."""
-    fixed = tuple((k, v) for k, v in fixed if k.split(".")[0] in ("cost", *controllers))
+    fixed = tuple((k, v) for k, v in fixed
+                  if k.split(".")[0] not in ("cec", "gpi") or k.split(".")[0] in controllers)
     bench = SafetyBench(tuple(scenarios), controllers, sims, seeds, (False,), True, fixed)
     bench.validate()
     rows = run_tasks(bench.tasks(), workers=workers)
@@ -59,7 +62,9 @@ def main() -> None:
     ap.add_argument("--sims", default="kinematic,mujoco")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--update-readme", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
+    fixed = tuple(parse_set(item) for item in args.set)
     controllers = tuple(args.controllers.split(","))
     sims = tuple(args.sims.split(","))
     held_out = scenario_files(ROOT / "tracking" / "scenarios" / "generated")[HELD_OUT]
@@ -70,8 +75,8 @@ def main() -> None:
             "after", "after / before", "runs with a collision before", "after"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for label, files, seeds in sets:
-        before = measure(files, controllers, sims, tuple(seeds), BEFORE, args.workers)
-        after = measure(files, controllers, sims, tuple(seeds), (), args.workers)
+        before = measure(files, controllers, sims, tuple(seeds), BEFORE + fixed, args.workers)
+        after = measure(files, controllers, sims, tuple(seeds), fixed, args.workers)
         for sim in sims:
             for ctrl in controllers:
                 b, a = before[ctrl, sim], after[ctrl, sim]
@@ -81,12 +86,21 @@ def main() -> None:
                     label, f"{seeds[0]}–{seeds[-1]}", sim, ctrl, _f(b["te"]), _f(a["te"]),
                     ratio, _hits(b), _hits(a)]) + " |")
     before_items = ", ".join(f"{k}={v}" for k, v in BEFORE)
+    if fixed:
+        before_items += "; both: " + ", ".join(f"{k}={v}" for k, v in fixed)
     text = "\n".join(lines) + (
         f"\n\nMeasured by `python scripts/tuned_table.py` ({machine()}; noise on). Before: "
         f"`{before_items}`; after: the built-in defaults.")
     print(text)
     if args.update_readme:
         splice_readme("tuned", text)
+
+
+def parse_set(item: str) -> tuple[str, object]:
+    key, sep, value = item.partition("=")
+    if not sep:
+        raise SystemExit(f"--set {item}: expected KEY=VALUE")
+    return key, parse_value(value)
 
 
 def _f(v) -> str:
