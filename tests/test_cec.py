@@ -366,7 +366,7 @@ def test_a_guess_gets_the_least_slacks_that_satisfy_every_constraint():
     e0 = error_state(state, ref[0])
     p = np.concatenate([e0, ref.ravel(), np.zeros(2)])
     U = np.tile([sc.robot.v_range[1], 0.0], (pb.T, 1))
-    w = ctrl._cold(e0, ref, U, p)
+    w = ctrl._cold(e0, ref, p, U)
     g = pb._constraints(w, p).full().ravel()
     assert pb.violation(w, g) < 1e-9
     s = pb.split(w)[2]

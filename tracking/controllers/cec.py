@@ -408,13 +408,14 @@ class CecController(Controller):
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
-    def _cold(self, e0: np.ndarray, ref: np.ndarray, U: np.ndarray | None = None,
-              p: np.ndarray | None = None) -> np.ndarray:
+    def _cold(self, e0: np.ndarray, ref: np.ndarray, p: np.ndarray,
+              U: np.ndarray | None = None) -> np.ndarray:
         """A guess that needs no history: the robot standing still (v = 0, ω = 0, or the
-        nearest allowed values) with the slacks that makes feasible (all constraints,
-        the swept path's included, when the parameters ``p`` are given). Unlike a guess on
-        the reference (which runs 0.3 m inside C1), it starts the solver outside the
-        obstacles, away from plans that cut through them. ``U`` (T, 2): other controls."""
+        nearest allowed values) with the least slacks that satisfy every constraint for
+        the parameters ``p`` (the swept path's and the tightened margins included), so a
+        feasible plan of the NLP. Unlike a guess on the reference (which runs 0.3 m inside
+        C1), it starts the solver outside the obstacles, away from plans that cut through
+        them. ``U`` (T, 2): other controls."""
         pb, sc = self.problem, self.scenario
         if U is None:
             U = np.tile(np.clip(np.zeros(2), sc.robot.u_min, sc.robot.u_max), (pb.T, 1))
@@ -424,12 +425,8 @@ class CecController(Controller):
             poses.append(self.model.step(poses[-1], U[t], prev, sc.dt))
             prev = U[t]
         poses = np.array(poses)
-        slack = np.zeros(0)
-        if pb.stages:
-            pad = sc.robot.radius + self.options.margin
-            slack = np.maximum(0.0, -sc.arena.clearance(poses[pb.stages, :2], pad))
-        w = np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), slack])
-        return w if p is None else pb.with_feasible_slacks(w, p)
+        w = np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), np.zeros(pb.ns)])
+        return pb.with_feasible_slacks(w, p)
 
     # ------------------------------------------------------------------ control
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -443,7 +440,7 @@ class CecController(Controller):
         zeros_x, zeros_g = np.zeros(pb.nw), np.zeros(pb.ng)
 
         def cold() -> np.ndarray:
-            return self._cold(e0, ref, None, p)
+            return self._cold(e0, ref, p)
 
         if warm:
             result = self._solve(*self._shifted(ref, e0[2]), p=p)
@@ -520,7 +517,7 @@ class CecController(Controller):
         pb = self.problem
         best, best_f = result, pb.objective(result[0], p)
         for U in self._escape_guesses(state):
-            w0 = self._cold(e0, ref, U, p)
+            w0 = self._cold(e0, ref, p, U)
             cand = self._solve(w0, np.zeros(pb.nw), np.zeros(pb.ng), p=p)
             # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
             # that satisfy every constraint): when the solver stops short from it (seen:
