@@ -231,6 +231,7 @@ def test_report_method_and_project_cec_agree_on_the_first_control(scenario):
     ("cec.horizon=2.5", "cec.horizon: must be an integer"),
     ("cec.chance_eps=0.7", "cec.chance_eps: must be in [0, 0.5)"),
     ("cec.chance_stages=0", "cec.chance_stages: must be >= 1"),
+    ("cec.escape_margin=-0.5", "cec.escape_margin: must be >= 0 [m], or -1"),
 ])
 def test_bad_option_exits_2_with_one_clear_line(capsys, setting, words):
     code = main(["run", "--controller", "cec", "--no-noise", "--set", setting])
@@ -413,3 +414,40 @@ def test_the_chance_tightening_grows_with_the_noise_until_its_last_stage():
     looser = CecController(CecOptions(chance_eps=1e-2, chance_stages=3))
     looser.reset(sc)
     assert 0 < looser.problem.tightening(sc, 3) < tight[2]
+
+
+def test_a_first_step_into_an_obstacle_is_never_applied_while_standing_still_is_safe():
+    """Regression scenario gen-11-011, seed 4 (kinematic): an early stop with a large
+    first-stage slack was accepted as feasible and drove the robot 0.12 m into the obstacle
+    (measured). Now such a plan is solved again, and if it still runs in, the robot stops
+    (turning as planned). Checked at every step of the run: no applied control's Euler
+    step ends inside an obstacle or a wall from a clear pose, and no collision."""
+    sc = load_scenario("tracking/scenarios/generated/gen-11-011.toml")
+    r = run(sc, KinematicSimulator(sc, noise=True), make_controller("cec", {}), seed=4)
+    assert r.metrics["collisions"] == 0
+    from tracking.model import unicycle_step
+    for k in range(r.steps):
+        x = r.states[k]
+        if sc.arena.clearance(x[:2], sc.robot.radius) >= 0:
+            nxt = unicycle_step(x, r.controls[k], sc.dt)
+            assert sc.arena.clearance(nxt[:2], sc.robot.radius) >= 0, k
+    assert {"vetoes", "stops"} <= set(r.controller_info)
+
+
+def test_a_standstill_short_of_the_tightened_margin_counts_as_parked():
+    """With the chance tightening a plan that waits beside an obstacle violates its later
+    stages' margins; the escape treats a standstill within the largest of them as parked
+    (regression scenarios gen-11-003 and 004: 3 runs with a collision in 150 -> 0,
+    measured), unless ``escape_margin`` says otherwise."""
+    sc = load_scenario("lissajous")
+    auto = CecController(CecOptions())
+    auto.reset(sc)
+    largest = max(auto.problem.tightening(sc, t) for t in auto.problem.stages)
+    assert largest > 0 and auto._parked_extra == pytest.approx(largest)
+    fixed = CecController(CecOptions(escape_margin=0.0))
+    fixed.reset(sc)
+    assert fixed._parked_extra == 0.0
+    # standing still 0.2 m from C2 (inside margin + tightening, outside the margin alone)
+    state = np.array([1.0, 2.0 - 0.5 - 0.2, math.pi / 2])
+    w = np.zeros(auto.problem.nw)
+    assert auto._parked(w, state) and not fixed._parked(w, state)

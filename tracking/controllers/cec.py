@@ -92,6 +92,10 @@ class CecOptions:
     # Parked inside the margin (plans that stand still there for ESCAPE_AFTER steps):
     # solve again from turn-away-then-drive guesses and keep the cheapest solution.
     escape: bool = True
+    # [m] beyond the margin, the clearance within which a standstill counts as parked;
+    # -1: the chance tightening's largest (a plan that waits there violates its later
+    # stages' margins).
+    escape_margin: float = -1.0
     # Chance-constraint tightening: the margin of stage t grows by z·σ·(√min(t, S) − 1),
     # σ the scenario's position noise, z the normal quantile of 1 − chance_eps, S
     # chance_stages (the open-loop spread of a plan that the next solves correct); 0: off.
@@ -124,6 +128,10 @@ class CecOptions:
         if not (np.isfinite(self.chance_eps) and 0.0 <= self.chance_eps < 0.5):
             raise OptionError("chance_eps", f"must be in [0, 0.5) (0: no tightening), "
                               f"got {self.chance_eps}")
+        if not (np.isfinite(self.escape_margin) and
+                (self.escape_margin >= 0 or self.escape_margin == -1)):
+            raise OptionError("escape_margin", f"must be >= 0 [m], or -1 (the tightening's "
+                              f"largest), got {self.escape_margin}")
         if self.chance_stages < 1:
             raise OptionError("chance_stages", f"must be >= 1, got {self.chance_stages}")
         for key in ("tol", "feasibility_tol"):
@@ -373,7 +381,12 @@ class CecController(Controller):
         self.rescues = 0
         self.fallback_stops = 0
         self.escapes = 0
+        self.vetoes = 0  # solutions whose first step collides, solved again
+        self.stops = 0  # ... and still colliding: stopped (turning as planned) instead
         self._parked_for = 0  # consecutive steps parked inside the margin
+        self._parked_extra = self.options.escape_margin if self.options.escape_margin >= 0 \
+            else max((self.problem.tightening(scenario, t) for t in self.problem.stages),
+                     default=0.0)
 
     def window(self, k: int) -> np.ndarray:
         """Reference poses r_k..r_{k+T} (T+1, 3), the first heading wrapped, the rest
@@ -463,9 +476,34 @@ class CecController(Controller):
         if self._parked_for >= ESCAPE_AFTER:
             result = self._escape(result, e0, ref, state, p)
         w, lam_x, lam_g = result
+        if self._hits_next(state, w[:2]) and self.options.rescue:
+            # A plan whose first step runs into an obstacle or a wall (seen: an early stop
+            # with a large first-stage slack accepted as feasible, the robot driven 0.33 m
+            # into an obstacle): IPOPT from a cold start, once.
+            self.vetoes += 1
+            again = self._solve(cold(), zeros_x, zeros_g, p=p, rescue=True)
+            if again is not None and not self._hits_next(state, again[0][:2]):
+                w, lam_x, lam_g = again
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
-        return self._applied(w[:2])
+        u = w[:2]
+        if self._hits_next(state, u):
+            stop = np.clip([0.0, u[1]], self.scenario.robot.u_min, self.scenario.robot.u_max)
+            if not self._hits_next(state, stop):  # stop and turn as planned instead
+                self.stops += 1
+                u = stop
+        return self._applied(u)
+
+    def _hits_next(self, state: np.ndarray, u: np.ndarray) -> bool:
+        """True when the model's step from ``state`` under ``u`` (its end, and on a plant
+        that moves continuously the path's midpoint) ends inside an obstacle or a wall
+        while the robot is clear of them now."""
+        sc = self.scenario
+        radius = sc.robot.radius
+        if sc.arena.clearance(state[:2], radius) < 0.0:
+            return False  # already in contact: the plan's job is to get out
+        poses = self.model.path(state, u, self._u_prev, sc.dt, 2 if self.model.swept else 1)
+        return bool(min(sc.arena.clearance(np.asarray(q)[:2], radius) for q in poses) < 0.0)
 
     def _applied(self, u: np.ndarray) -> np.ndarray:
         """The command returned, clipped to the box and remembered as the previous one."""
@@ -482,7 +520,7 @@ class CecController(Controller):
         U = self.problem.split(w)[0]
         if U[0, 0] > ESCAPE_SPEED:
             return False
-        pad = sc.robot.radius + self.options.margin
+        pad = sc.robot.radius + self.options.margin + self._parked_extra
         return bool(sc.arena.clearance(state[:2], pad) < 0.0)
 
     def _escape_guesses(self, state: np.ndarray) -> list[np.ndarray]:
@@ -585,7 +623,8 @@ class CecController(Controller):
                                "max": int(its.max())},
                 "statuses": dict(self.statuses), "inexact_solves": self.inexact_solves,
                 "retries": self.retries, "rescues": self.rescues,
-                "fallback_stops": self.fallback_stops, "escapes": self.escapes}
+                "fallback_stops": self.fallback_stops, "escapes": self.escapes,
+                "vetoes": self.vetoes, "stops": self.stops}
 
 
 def _positions(pb: CecProblem, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:
