@@ -30,6 +30,29 @@ def test_baseline_with_the_filter_drives_the_default_scenario_without_a_collisio
     assert all("interventions" not in r.counters for r in off)
 
 
+def test_the_filter_keeps_the_blind_baseline_further_out_in_mujoco():
+    """MuJoCo, default scenario: with the filter's margin at 0 the baseline touched in
+    seeds 8, 11, 15 and 17 (4 of 20, measured); the margin for a controller blind to
+    obstacles (BLIND_MARGIN, by default) keeps it off. CEC and GPI keep their own margins,
+    and the filter none beyond its noise tube."""
+    from tracking.safety import BLIND_MARGIN
+    from tracking.sim import plant_scenario
+
+    sc = plant_scenario("mujoco", load_scenario("lissajous"))
+    for seed in (8, 11, 15, 17):
+        ctrl = make_controller("baseline", None, {"filter": True})
+        r = run(sc, make_simulator("mujoco", sc, noise=True), ctrl, seed=seed)
+        assert r.metrics["collisions"] == 0, seed
+        assert r.controller_info["safety"]["margin"] == BLIND_MARGIN > 0
+    for name in ("cec", "gpi"):
+        ctrl = make_controller(name, None, {"filter": True})
+        ctrl.reset(load_scenario("lissajous"))
+        assert ctrl.margin == 0.0 and ctrl.inner.avoids_obstacles
+    fixed = make_controller("baseline", None, {"filter": True, "margin": 0.03})
+    fixed.reset(load_scenario("lissajous"))
+    assert fixed.margin == 0.03
+
+
 def test_interventions_are_counted_in_the_result_file(cli, tmp_path):
     out = tmp_path / "r.json"
     code, _, err = cli("run", "--set", "safety.filter=true", "--seed", "3", "--quiet",
@@ -119,7 +142,7 @@ def test_a_segment_passes_no_deeper_than_the_chord_sag_below_its_ends():
     ("safety.filtr=true", "safety.filtr: unknown option"),
     ("safety.filter=yes", "safety.filter: must be true or false"),
     ("safety.decay=0", "safety.decay: must be in (0, 1]"),
-    ("safety.margin=-1", "safety.margin: must be a finite number >= 0"),
+    ("safety.margin=-0.5", "safety.margin: must be a finite number >= 0 [m], or -1"),
 ])
 def test_bad_safety_options_are_one_line_errors(cli, item, words):
     code, _, err = cli("run", "--set", item)

@@ -35,6 +35,7 @@ counts as an intervention.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -52,12 +53,20 @@ ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
+# safety.margin=-1 for a controller blind to obstacles: on the default scenario, seeds
+# 0-19, the baseline with the filter touched in 4 of 20 MuJoCo runs at 0, 1 at 0.05, none
+# at 0.1 (kinematic: 0, 1, 0); CEC, which keeps its own margin, tracked 40 % worse at 0.1.
+BLIND_MARGIN = 0.1
+
+
 @dataclass(frozen=True)
 class SafetyOptions:
     """``--set safety.KEY=VALUE``: the safety filter, and the check GPI's recovery shares."""
 
     filter: bool = False  # wrap the controller in the safety filter
-    margin: float = 0.0  # [m] clearance kept beyond the footprint and the noise tube
+    # [m] clearance kept beyond the footprint and the noise tube; -1: BLIND_MARGIN for a
+    # controller that does not avoid obstacles itself (the baseline), 0 for one that does
+    margin: float = -1.0
     noise_z: float = 2.0  # z: the tube grows by z·σ·√s over s periods (σ: the scenario's)
     tube_periods: float = 1.0  # ... up to this many periods (a robot standing still
     # facing an obstacle needs more room the longer its escape takes)
@@ -72,7 +81,10 @@ class SafetyOptions:
     n_w: int = 11
 
     def __post_init__(self):
-        for key in ("margin", "noise_z", "tube_periods"):
+        if not (math.isfinite(self.margin) and (self.margin >= 0 or self.margin == -1)):
+            raise OptionError("margin", f"must be a finite number >= 0 [m], or -1 (by "
+                              f"controller), got {self.margin}")
+        for key in ("noise_z", "tube_periods"):
             v = getattr(self, key)
             if not (math.isfinite(v) and v >= 0):
                 raise OptionError(key, f"must be a finite number >= 0, got {v}")
@@ -118,6 +130,7 @@ class ClearanceCheck:
         lo, hi = scenario.robot.u_min, scenario.robot.u_max
         self.u_min, self.u_max = lo, hi
         o = options
+        margin = max(o.margin, 0.0)  # -1 (by controller) is resolved by the filter
         # A pose moves at most reach_factor × max |v| × time.
         self.reach = o.reach_factor * float(np.max(np.abs([lo[0], hi[0]]))) * self.dt
         # samples close enough that the chord sag stays below a tenth of the smallest
@@ -131,7 +144,7 @@ class ClearanceCheck:
         s = np.arange(1, (1 + o.backup_steps) * n + 1) / n
         sigma = float(max(scenario.noise.sigma[0], scenario.noise.sigma[1]))
         self.sag = chord_sag(scenario, self.reach / n)
-        self.tube = o.margin + self.sag + o.noise_z * sigma * np.sqrt(np.minimum(s,
+        self.tube = margin + self.sag + o.noise_z * sigma * np.sqrt(np.minimum(s,
                                                                          o.tube_periods))
         self.keep = (1.0 - o.decay) ** s
         self.s = s
@@ -265,7 +278,10 @@ class SafetyFilter(Controller):
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
         self.inner.reset(scenario, model)
-        self.check = ClearanceCheck(scenario, self.model, self.options)
+        self.margin = self.options.margin if self.options.margin >= 0 else (
+            0.0 if self.inner.avoids_obstacles else BLIND_MARGIN)
+        self.check = ClearanceCheck(scenario, self.model,
+                                    dataclasses.replace(self.options, margin=self.margin))
         self.u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
         self.interventions = 0
         span = scenario.robot.u_max - scenario.robot.u_min
@@ -311,7 +327,7 @@ class SafetyFilter(Controller):
 
     def info(self) -> dict[str, Any]:
         return {**self.inner.info(),
-                "safety": {"filter": True, "margin": self.options.margin,
+                "safety": {"filter": True, "margin": self.margin,
                            "interventions": self.interventions}}
 
     def counters(self) -> dict[str, int]:

@@ -31,6 +31,9 @@ class Controller(ABC):
 
     name: ClassVar[str]
     Options: ClassVar[type] = NoOptions
+    #: True when the controller keeps clear of obstacles and walls itself (the safety
+    #: filter then keeps no extra margin of its own, see tracking.safety.BLIND_MARGIN)
+    avoids_obstacles: ClassVar[bool] = False
 
     def __init__(self, options: Any = None):
         self.options = options if options is not None else self.Options()

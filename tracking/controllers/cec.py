@@ -355,6 +355,7 @@ class CecController(Controller):
     """Receding-horizon CEC; see the module docstring for the problem and the solvers."""
 
     name = "cec"
+    avoids_obstacles = True
     Options = CecOptions
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:

@@ -32,6 +32,7 @@ class NaiveCecController(Controller):
     (the report had no fallback) and counts it."""
 
     name = "cec-report"
+    avoids_obstacles = True
     Options = NaiveCecOptions
 
     def reset(self, scenario, model=None) -> None:

@@ -59,6 +59,7 @@ class GPIController(Controller):
     :mod:`tracking.gpi` for the solver and :class:`GPIOptions` for the grid."""
 
     name = "gpi"
+    avoids_obstacles = True
     Options = GPIOptions
 
     def __init__(self, options: GPIOptions | None = None):
