@@ -525,8 +525,10 @@ class CecController(Controller):
         return bool(sc.arena.clearance(state[:2], pad) < 0.0)
 
     def _escape_guesses(self, state: np.ndarray) -> list[np.ndarray]:
-        """Controls that turn in place towards the free side (both ways) for as many steps
-        as the turn needs, then drive at full speed."""
+        """Controls that turn in place for as many steps as the turn needs, then drive at
+        full speed: away from the nearest obstacle or wall (turning either way), and along
+        it (either tangent, turning the shorter way), which keeps nearer a reference that
+        runs past or through it."""
         sc, T = self.scenario, self.problem.T
         clear = sc.arena.clearances(state[:2], sc.robot.radius)
         i = int(np.argmin(clear))
@@ -538,8 +540,12 @@ class CecController(Controller):
             away = (np.pi, 0.0, -np.pi / 2, np.pi / 2)[i - len(obstacles)]
         v_max, w_lo, w_hi = sc.robot.v_range[1], sc.robot.w_range[0], sc.robot.w_range[1]
         guesses = []
-        for w in (w_hi, w_lo):
-            turn = wrap_angle(away - state[2])
+        turns = [(away, w_hi), (away, w_lo)]
+        for side in (np.pi / 2, -np.pi / 2):
+            target = away + side
+            turns.append((target, w_hi if wrap_angle(target - state[2]) > 0 else w_lo))
+        for target, w in turns:
+            turn = wrap_angle(target - state[2])
             need = turn if w > 0 else -turn
             need = need % (2 * np.pi)
             n = int(np.clip(np.ceil(need / (abs(w) * sc.dt) - 1e-9), 0, T - 1))
