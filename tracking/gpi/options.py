@@ -42,9 +42,10 @@ class GPIOptions:
     n_w: int = 11
     noise_band: float = 3.0  # Gaussian spread truncated at ± this many σ per axis
     # --- safety and leaving the grid
-    # [m] clearance below which the collision penalty ramps up (0: a step). 0.1: MuJoCo's
-    # regression set, seeds 0-1, 11 -> 1 runs with a collision (0.05: 4), README "Tuned".
-    margin: float = 0.1
+    # [m] clearance below which the collision penalty ramps up (0: a step). The regression
+    # set, seeds 0-4: 0.15 m keeps both plants collision-free (MuJoCo: 2 of 150 runs with a
+    # collision at 0.1, 11 of 60 at 0 over seeds 0-1; tracking +5 % against 0.1).
+    margin: float = 0.15
     collision_penalty: float = 200.0  # stage cost at zero clearance and below
     far_cost: float = 100.0  # stage cost per step in the absorbing "off the grid" state
     # --- generalized policy iteration
