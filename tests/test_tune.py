@@ -125,9 +125,11 @@ SAFE = {"cec.slack_penalty": 1e4}
 
 
 def collide_spec(seeds=(0,)) -> TuneSpec:
-    # 64 steps: the reference passes inside obstacle C1 at steps 55-60
+    # 64 steps: the reference passes inside obstacle C1 at steps 55-60; without CEC's veto
+    # of a first step into an obstacle, which would stop the cheap-slack setting at C1
     return TuneSpec("cec", parse_space(["cec.slack_penalty=0.001:10000:log"]),
-                    seeds=seeds, noise=False, fixed=(("time.duration", 32.0),))
+                    seeds=seeds, noise=False,
+                    fixed=(("time.duration", 32.0), ("cec.veto", False)))
 
 
 def enqueued_study(tmp_path, spec, order, prune_p):

@@ -96,6 +96,9 @@ class CecOptions:
     # -1: the chance tightening's largest (a plan that waits there violates its later
     # stages' margins).
     escape_margin: float = -1.0
+    # A solution whose first step runs into an obstacle or wall is solved again, then
+    # replaced by a stop turning as planned (``vetoes``, ``stops``).
+    veto: bool = True
     # Chance-constraint tightening: the margin of stage t grows by z·σ·(√min(t, S) − 1),
     # σ the scenario's position noise, z the normal quantile of 1 − chance_eps, S
     # chance_stages (the open-loop spread of a plan that the next solves correct); 0: off.
@@ -477,7 +480,8 @@ class CecController(Controller):
         if self._parked_for >= ESCAPE_AFTER:
             result = self._escape(result, e0, ref, state, p)
         w, lam_x, lam_g = result
-        if self._hits_next(state, w[:2]) and self.options.rescue:
+        veto = self.options.veto
+        if veto and self.options.rescue and self._hits_next(state, w[:2]):
             # A plan whose first step runs into an obstacle or a wall (seen: an early stop
             # with a large first-stage slack accepted as feasible, the robot driven 0.33 m
             # into an obstacle): IPOPT from a cold start, once.
@@ -488,7 +492,7 @@ class CecController(Controller):
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
         u = w[:2]
-        if self._hits_next(state, u):
+        if veto and self._hits_next(state, u):
             stop = np.clip([0.0, u[1]], self.scenario.robot.u_min, self.scenario.robot.u_max)
             if not self._hits_next(state, stop):  # stop and turn as planned instead
                 self.stops += 1
