@@ -562,12 +562,16 @@ class CecController(Controller):
     def _escape(self, result: tuple, e0: np.ndarray, ref: np.ndarray, state: np.ndarray,
                 p: np.ndarray) -> tuple:
         """Solve again from escape guesses (:meth:`_escape_guesses`); keep the solution of
-        least cost (the parked one included)."""
-        pb = self.problem
+        least cost (the parked one included). Outside the margin proper (in the chance
+        tightening's band) the guesses are compared as they are, without solving: a solve
+        from each cost up to 40 ms a step there, mostly for nothing (noise off on the
+        default scenario: p99 4.8 -> 40 ms, no escape taken)."""
+        pb, sc = self.problem, self.scenario
         best, best_f = result, pb.objective(result[0], p)
+        inside = sc.arena.clearance(state[:2], sc.robot.radius + self.options.margin) < 0.0
         for U in self._escape_guesses(state):
             w0 = self._cold(e0, ref, p, U)
-            cand = self._solve(w0, np.zeros(pb.nw), np.zeros(pb.ng), p=p)
+            cand = self._solve(w0, np.zeros(pb.nw), np.zeros(pb.ng), p=p) if inside else None
             # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
             # that satisfy every constraint): when the solver stops short from it (seen:
             # the iteration limit on every escape of a parked MuJoCo run), it is kept.
