@@ -127,9 +127,9 @@ def test_small_grid_tracks_the_default_scenario_without_collisions(small_policy)
         ctrl = make_controller("gpi", {"policy": str(path)})
         r = run(scenario, make_simulator("kinematic", scenario, noise=True), ctrl, seed=seed)
         assert r.metrics["collisions"] == 0
-        # a regression ceiling: measured 50.2-51.9 with the tuned defaults (56.7-59.6 with
-        # the report's cost); the baseline ~380
-        assert r.metrics["tracking_error"] < 55.0
+        # a regression ceiling: measured 53.3-54.3 with the tuned defaults (cost and the
+        # 0.15 m penalty ramp; 56.7-59.6 with the report's cost); the baseline ~380
+        assert r.metrics["tracking_error"] < 58.0
         assert r.metrics["solver_failures"] == 0
 
 
