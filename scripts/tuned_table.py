@@ -18,8 +18,8 @@ import statistics
 
 from _tables import ROOT, machine, splice_readme
 
+from tracking.arguments import set_pairs
 from tracking.bench.safety import SafetyBench, run_tasks, scenario_files
-from tracking.scenario import parse_value
 from tracking.sweep import parse_seeds
 
 # The defaults before tuning, as --set items: the report's cost (the built-in `report`
@@ -64,7 +64,7 @@ def main() -> None:
     ap.add_argument("--update-readme", action="store_true")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
-    fixed = tuple(parse_set(item) for item in args.set)
+    fixed = set_pairs(args.set)
     controllers = tuple(args.controllers.split(","))
     sims = tuple(args.sims.split(","))
     held_out = scenario_files(ROOT / "tracking" / "scenarios" / "generated")[HELD_OUT]
@@ -94,13 +94,6 @@ def main() -> None:
     print(text)
     if args.update_readme:
         splice_readme("tuned", text)
-
-
-def parse_set(item: str) -> tuple[str, object]:
-    key, sep, value = item.partition("=")
-    if not sep:
-        raise SystemExit(f"--set {item}: expected KEY=VALUE")
-    return key, parse_value(value)
 
 
 def _f(v) -> str:

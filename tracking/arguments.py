@@ -56,6 +56,16 @@ def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[
     return scenario, options
 
 
+def set_pairs(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
+    """``--set KEY=VALUE`` items as (key, value) pairs in their order, checked as
+    :func:`parse_sets` checks them."""
+    from tracking.scenario import parse_value
+
+    parse_sets(items)
+    return tuple((key.strip(), parse_value(text.strip()))
+                 for key, _, text in (item.partition("=") for item in items or []))
+
+
 def check_option_sets(option_sets: dict[str, dict[str, Any]]) -> None:
     """Validate the ``--set`` options of every namespace given, used by this run or not, so
     a typo in ``cec.horizn`` is an error even when the run is the baseline's."""

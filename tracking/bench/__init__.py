@@ -63,7 +63,7 @@ def cmd_safety(args: argparse.Namespace) -> int:
     import os
     import tempfile
 
-    from tracking.arguments import parse_sets
+    from tracking.arguments import set_pairs
     from tracking.bench.safety import (
         REGRESSION_SET,
         SafetyBench,
@@ -82,11 +82,7 @@ def cmd_safety(args: argparse.Namespace) -> int:
     check_outputs({"--json": args.json}, args.force)
     if args.workers is not None and args.workers < 1:
         raise UserError("--workers must be >= 1")
-    parse_sets(args.set)  # the keys' namespaces are checked here, their values below
-    from tracking.scenario import parse_value
-
-    fixed = tuple((k.strip(), parse_value(v.strip()))
-                  for k, _, v in (item.partition("=") for item in args.set))
+    fixed = set_pairs(args.set)  # the keys' namespaces are checked here, their values below
     filters = {"off": (False,), "on": (True,), "both": (False, True)}[args.filter]
     with tempfile.TemporaryDirectory() as tmp:
         if args.generate is not None:

@@ -57,11 +57,10 @@ def register(sub) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tracking.arguments import parse_sets, warn_unused
+    from tracking.arguments import parse_sets, set_pairs, warn_unused
     from tracking.cli import show_progress
     from tracking.controllers import CONTROLLERS
     from tracking.errors import UserError
-    from tracking.scenario import parse_value
     from tracking.sim import SIMULATORS
     from tracking.sweep import SweepSpec, parse_grid, parse_names, parse_seeds, run_sweep
 
@@ -69,9 +68,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if args.retry_failed and not args.resume:
         raise UserError("--retry-failed: goes with --resume")
-    _, option_sets = parse_sets(args.set)  # checks the fixed items' keys and syntax
-    fixed = [(key.strip(), parse_value(text.strip()))
-             for key, _, text in (item.partition("=") for item in args.set)]
+    _, option_sets = parse_sets(args.set)
+    fixed = set_pairs(args.set)
     grid = parse_grid(args.grid)
     controllers = parse_names(args.controllers, CONTROLLERS, "--controllers")
     sims = parse_names(args.sims, SIMULATORS, "--sims")
@@ -81,7 +79,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 f"--controllers {','.join(controllers)} --sims {','.join(sims)}")
     spec = SweepSpec(
         scenario=args.scenario, grid=grid, controllers=controllers, sims=sims,
-        seeds=parse_seeds(args.seeds), noise=args.noise, fixed=tuple(fixed),
+        seeds=parse_seeds(args.seeds), noise=args.noise, fixed=fixed,
     )
     store = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                       address=args.address, resume=args.resume,

@@ -91,9 +91,8 @@ def _default(key: str):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tracking.arguments import parse_sets
+    from tracking.arguments import set_pairs
     from tracking.errors import UserError
-    from tracking.scenario import parse_value
     from tracking.sweep import parse_seeds
     from tracking.tune import TuneSpec, parse_space, run_study
     from tracking.tune.report import best_trials
@@ -103,9 +102,7 @@ def _run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.prune_p < 1.0:
         raise UserError(f"--prune-p {args.prune_p}: must be in [0, 1)")
     space = parse_space(args.space)
-    parse_sets(args.set)
-    fixed = tuple((key.strip(), parse_value(text.strip()))
-                  for key, _, text in (item.partition("=") for item in args.set))
+    fixed = set_pairs(args.set)
     scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
     if not scenarios:
         raise UserError("--scenarios: give at least one scenario")

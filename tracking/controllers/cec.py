@@ -480,19 +480,19 @@ class CecController(Controller):
         if self._parked_for >= ESCAPE_AFTER:
             result = self._escape(result, e0, ref, state, p)
         w, lam_x, lam_g = result
-        veto = self.options.veto
-        if veto and self.options.rescue and self._hits_next(state, w[:2]):
+        hits = self.options.veto and self._hits_next(state, w[:2])
+        if hits and self.options.rescue:
             # A plan whose first step runs into an obstacle or a wall (seen: an early stop
-            # with a large first-stage slack accepted as feasible, the robot driven 0.33 m
+            # with a large first-stage slack accepted as feasible, the robot driven 0.12 m
             # into an obstacle): IPOPT from a cold start, once.
             self.vetoes += 1
             again = self._solve(cold(), zeros_x, zeros_g, p=p, rescue=True)
             if again is not None and not self._hits_next(state, again[0][:2]):
-                w, lam_x, lam_g = again
+                (w, lam_x, lam_g), hits = again, False
         self._w, self._ref, self._lam_x, self._lam_g = w, ref, lam_x, lam_g
         self._plan = _positions(pb, w, ref, e0)
         u = w[:2]
-        if veto and self._hits_next(state, u):
+        if hits:
             stop = np.clip([0.0, u[1]], self.scenario.robot.u_min, self.scenario.robot.u_max)
             if not self._hits_next(state, stop):  # stop and turn as planned instead
                 self.stops += 1
