@@ -13,8 +13,8 @@ from pathlib import Path
 from _tables import machine, splice_readme
 
 from tracking.controllers import CONTROLLERS
-from tracking.sim import SIMULATORS
-from tracking.sweep import SweepSpec, aggregate, parse_names, parse_seeds, run_sweep
+from tracking.experiments.sweep import SweepSpec, aggregate, parse_names, parse_seeds, run_sweep
+from tracking.plants import SIMULATORS
 
 
 def main() -> None:

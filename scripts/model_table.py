@@ -10,8 +10,8 @@ import argparse
 
 from _tables import machine, splice_readme
 
-from tracking.bench.model import table
-from tracking.identify import model_benchmark
+from tracking.experiments.bench.model import table
+from tracking.plants.identify import model_benchmark
 
 
 def main() -> None:

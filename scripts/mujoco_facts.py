@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from tracking._mujoco import mujoco
-from tracking.scenario import load_scenario
-from tracking.wheels import WheelGeometry
-from tracking.world import build_spec
+from tracking.plants._mujoco import mujoco
+from tracking.plants.wheels import WheelGeometry
+from tracking.plants.world import build_spec
+from tracking.problem.scenario import load_scenario
 
 SCENARIO = load_scenario("lissajous", {"robot.start": [-1.0, -1.0, 0.0], "arena.obstacles": []})
 

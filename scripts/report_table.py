@@ -16,7 +16,7 @@ import argparse
 
 from _tables import machine, splice_readme
 
-from tracking.sweep import SweepSpec, aggregate, parse_seeds, run_sweep
+from tracking.experiments.sweep import SweepSpec, aggregate, parse_seeds, run_sweep
 
 # (gamma, q, Q, R, noise, the report's printed final error, its average ms per step)
 ROWS = [

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from tracking._mujoco import mujoco
-from tracking.arguments import parse_sets
-from tracking.cli import ArgumentParser
-from tracking.errors import UserError
-from tracking.files import check_outputs
+from tracking.core.errors import UserError
+from tracking.core.files import check_outputs
+from tracking.experiments.arguments import parse_sets
+from tracking.interfaces.cli import ArgumentParser
+from tracking.plants._mujoco import mujoco
 
 CAMERAS = ("top", "overview", "follow")
 _BLUE = np.array([0.15, 0.35, 0.95, 1.0], dtype=np.float32)
@@ -125,8 +125,8 @@ class Filmer:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tracking import suite
     from tracking.controllers import make_controller
+    from tracking.interfaces import suite
 
     args = parse_args(argv)
     controller_name = args.controller or default_controller()

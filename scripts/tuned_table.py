@@ -18,9 +18,9 @@ import statistics
 
 from _tables import ROOT, machine, splice_readme
 
-from tracking.arguments import set_pairs
-from tracking.bench.safety import SafetyBench, run_tasks, scenario_files
-from tracking.sweep import parse_seeds
+from tracking.experiments.arguments import set_pairs
+from tracking.experiments.bench.safety import SafetyBench, run_tasks, scenario_files
+from tracking.experiments.sweep import parse_seeds
 
 # The defaults before tuning, as --set items: the report's cost (the built-in `report`
 # scenario's) and the controllers' options of the time.

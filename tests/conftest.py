@@ -28,7 +28,7 @@ def write_scenario(tmp_path: Path):
 @pytest.fixture
 def cli(capsys):
     """Run ``tracking ARGS`` in-process; return (exit code, stdout, stderr)."""
-    from tracking.cli import main
+    from tracking.interfaces.cli import main
 
     def call(*args: str) -> tuple[int, str, str]:
         try:

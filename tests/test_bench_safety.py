@@ -7,11 +7,11 @@ import shutil
 import numpy as np
 import pytest
 
-from tracking.bench.safety import REGRESSION_SET, SafetyBench, summarize
 from tracking.controllers import make_controller
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.experiments.bench.safety import REGRESSION_SET, SafetyBench, summarize
+from tracking.experiments.run import run
+from tracking.plants import make_simulator
+from tracking.problem.scenario import load_scenario
 
 SUBSET = ["gen-11-000", "gen-11-003", "gen-11-004"]  # Lissajous, CSV curve, circle
 

@@ -12,14 +12,14 @@ import sys
 import numpy as np
 import pytest
 
-from tracking.cli import main
 from tracking.controllers import make_controller
 from tracking.controllers.cec import CecController, CecOptions
 from tracking.controllers.cec_naive import NaiveCecController
-from tracking.model import error_state
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim.kinematic import KinematicSimulator
+from tracking.experiments.run import run
+from tracking.interfaces.cli import main
+from tracking.plants.kinematic import KinematicSimulator
+from tracking.problem.dynamics import error_state
+from tracking.problem.scenario import load_scenario
 
 # The report's table, noise off, T = 10: (γ, q, Q, R, printed "final error").
 REPORT_TABLE = [
@@ -384,7 +384,7 @@ def test_cec_on_mujoco_escapes_beside_the_obstacle_its_circle_runs_through():
     by half, but IPOPT stopped at its iteration limit from every one of them, so they were
     dropped, and the noise walked the robot into the obstacle (13 collision steps,
     `tracking_error` 132, measured). The guess itself is now kept when it is cheaper."""
-    from tracking.sim import make_simulator, plant_scenario
+    from tracking.plants import make_simulator, plant_scenario
 
     sc = plant_scenario("mujoco", load_scenario("tracking/scenarios/generated/gen-11-006.toml"))
     sim = make_simulator("mujoco", sc, noise=True)
@@ -425,7 +425,7 @@ def test_a_first_step_into_an_obstacle_is_never_applied_while_standing_still_is_
     sc = load_scenario("tracking/scenarios/generated/gen-11-011.toml")
     r = run(sc, KinematicSimulator(sc, noise=True), make_controller("cec", {}), seed=4)
     assert r.metrics["collisions"] == 0
-    from tracking.model import unicycle_step
+    from tracking.problem.dynamics import unicycle_step
     for k in range(r.steps):
         x = r.states[k]
         if sc.arena.clearance(x[:2], sc.robot.radius) >= 0:

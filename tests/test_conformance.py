@@ -1,5 +1,5 @@
 """Conformance to the interfaces the field's tools check: dm_control's own suite_test.py,
-unmodified, pointed at tracking.suite; dm_env's EnvironmentTestMixin on every task."""
+unmodified, pointed at tracking.interfaces.suite; dm_env's EnvironmentTestMixin on every task."""
 
 from __future__ import annotations
 
@@ -13,16 +13,16 @@ from pathlib import Path
 import numpy as np
 from dm_env import test_utils
 
-from tracking import suite
+from tracking.interfaces import suite
 
 ROOT = Path(__file__).resolve().parent.parent
 
 # Runs dm_control's installed suite_test.py as it is, with the attributes of
-# dm_control.suite that it reads pointed at tracking.suite, and prints the outcome.
+# dm_control.suite that it reads pointed at tracking.interfaces.suite, and prints the outcome.
 SUITE_TEST = """
 import json, sys, unittest
 from absl import flags
-import tracking.suite as ours
+import tracking.interfaces.suite as ours
 from dm_control import suite
 for name in ("ALL_TASKS", "BENCHMARKING", "TASKS_BY_DOMAIN", "REWARD_VIZ", "load"):
     setattr(suite, name, getattr(ours, name))

@@ -1,4 +1,4 @@
-"""``cost.heading``: one definition of the heading term (tracking/model.py) that CEC, GPI
+"""``cost.heading``: one definition of the heading term (tracking/problem/dynamics.py) that CEC, GPI
 and the metrics all honour. Real CasADi solves and a real (tiny) GPI solve."""
 
 from __future__ import annotations
@@ -8,12 +8,12 @@ import math
 import numpy as np
 
 from tracking.controllers.cec import CecController
-from tracking.gpi.options import GPIOptions
-from tracking.gpi.problem import Problem
-from tracking.model import error_state, stage_cost, terminal_cost
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim.kinematic import KinematicSimulator
+from tracking.controllers.gpi.options import GPIOptions
+from tracking.controllers.gpi.problem import Problem
+from tracking.experiments.run import run
+from tracking.plants.kinematic import KinematicSimulator
+from tracking.problem.dynamics import error_state, stage_cost, terminal_cost
+from tracking.problem.scenario import load_scenario
 
 SHORT = {"time.duration": 10.0}  # 20 steps
 

@@ -8,7 +8,7 @@ import threading
 
 import pytest
 
-from tracking.files import atomic_output, nulled_non_finite
+from tracking.core.files import atomic_output, nulled_non_finite
 
 SHORT = ["--set", "time.duration=5", "--no-noise"]
 
@@ -91,10 +91,10 @@ def test_a_missing_folder_is_created_and_said(cli, tmp_path):
 
 def test_result_files_are_strict_json_with_non_finite_figures_as_null(cli, tmp_path):
     from tracking.controllers import make_controller
-    from tracking.files import write_json_atomic
-    from tracking.run import run
-    from tracking.scenario import load_scenario
-    from tracking.sim import make_simulator
+    from tracking.core.files import write_json_atomic
+    from tracking.experiments.run import run
+    from tracking.plants import make_simulator
+    from tracking.problem.scenario import load_scenario
 
     sc = load_scenario("lissajous", {"time.duration": 5.0})
     result = run(sc, make_simulator("kinematic", sc, noise=False), make_controller("baseline"))

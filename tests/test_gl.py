@@ -17,18 +17,18 @@ ROOT = Path(__file__).resolve().parent.parent
 
 FIRST = {
     "dm_control": "from dm_control import suite as dm_suite",
-    "gymnasium": "import gymnasium, tracking.gym",
+    "gymnasium": "import gymnasium, tracking.interfaces.gym",
     "mujoco": "import mujoco",
-    "tracking": "import tracking.world",
+    "tracking": "import tracking.plants.world",
 }
 
 SCRIPT = """
 import os
 try:
     {first}
-    from tracking._mujoco import BACKEND
-    from tracking import suite
-    from tracking._mujoco import mujoco
+    from tracking.plants._mujoco import BACKEND
+    from tracking.interfaces import suite
+    from tracking.plants._mujoco import mujoco
     env = suite.load("diffdrive", "circle")
     env.reset()
     a = env.physics.render(height=48, width=64, camera_id="top")
@@ -65,7 +65,7 @@ def test_egl_is_chosen_and_renders_whatever_is_imported_first(first):
 
 
 def test_without_an_egl_device_osmesa_is_the_fallback():
-    from tracking._mujoco import osmesa_loads
+    from tracking.plants._mujoco import osmesa_loads
 
     out = run_first("dm_control", MUJOCO_GL=None, __EGL_VENDOR_LIBRARY_FILENAMES="/nonexistent")
     line = out.stdout.split("\n")[0]

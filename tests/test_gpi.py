@@ -12,18 +12,18 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from tracking.cli import main
 from tracking.controllers import make_controller
-from tracking.errors import OptionError, UserError
-from tracking.gpi import solve_policy
-from tracking.gpi.grid import hat_gauss_band, hat_gauss_periodic, stretched_axis
-from tracking.gpi.options import GPIOptions
-from tracking.gpi.policy_file import check_compatible, load_policy, save_policy
-from tracking.gpi.problem import Problem
-from tracking.gpi.solver import evaluation_sweep, solve
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.controllers.gpi import solve_policy
+from tracking.controllers.gpi.grid import hat_gauss_band, hat_gauss_periodic, stretched_axis
+from tracking.controllers.gpi.options import GPIOptions
+from tracking.controllers.gpi.policy_file import check_compatible, load_policy, save_policy
+from tracking.controllers.gpi.problem import Problem
+from tracking.controllers.gpi.solver import evaluation_sweep, solve
+from tracking.core.errors import OptionError, UserError
+from tracking.experiments.run import run
+from tracking.interfaces.cli import main
+from tracking.plants import make_simulator
+from tracking.problem.scenario import load_scenario
 
 PERIOD = 4  # time slices of the tiny problem
 
@@ -221,8 +221,8 @@ def test_lookahead_controls_stay_within_limits(small_policy):
 
 
 def test_plan_rolls_the_policy_forward_without_noise_and_counts_nothing(small_policy):
-    from tracking.controllers.gpi import PLAN_STEPS
-    from tracking.model import unicycle_step
+    from tracking.controllers.gpi.controller import PLAN_STEPS
+    from tracking.problem.dynamics import unicycle_step
 
     scenario, _, _, path = small_policy
     ctrl = make_controller("gpi", {"policy": str(path)})
@@ -239,7 +239,7 @@ def test_plan_rolls_the_policy_forward_without_noise_and_counts_nothing(small_po
 
 
 def test_episode_past_scenario_steps_keeps_tracking_the_periodic_reference():
-    from tracking import suite
+    from tracking.interfaces import suite
 
     env = suite.load("diffdrive", "lissajous", task_kwargs={"random": 0, "time_limit": 130})
     ctrl = make_controller("gpi", dict(dataclasses.asdict(TINY), lookahead_v=5, lookahead_w=7))
@@ -417,7 +417,7 @@ def _monte_carlo_next(problem, t, i, j, k, control, samples=100_000, seed=0):
     """Sampled next-state distribution of state (t, i, j, k) under ``control``: the
     noise-free ``error_step`` plus Gaussian noise, interpolated onto the grid by the
     functions above. Returns (joint weights (nx, ny, nθ), probability of leaving)."""
-    from tracking.model import error_step
+    from tracking.problem.dynamics import error_step
 
     g, sc = problem.grid, problem.scenario
     refs = sc.reference.sample(np.arange(g.period + 1))
@@ -483,7 +483,7 @@ def test_transition_rows_match_monte_carlo_samples_of_the_model(spread):
 
 
 def test_q_values_match_monte_carlo_expected_cost(spread):
-    from tracking.model import control_cost, terminal_cost
+    from tracking.problem.dynamics import control_cost, terminal_cost
 
     tiny = spread
     g, sc = tiny.grid, tiny.scenario

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import tracking.gym as tgym
-from tracking import suite
+import tracking.interfaces.gym as tgym
+from tracking.interfaces import suite
 
 
 def test_every_suite_task_has_a_registered_id():

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from tracking.controllers import make_controller
-from tracking.identify import (
+from tracking.experiments.run import run
+from tracking.plants import make_simulator
+from tracking.plants.identify import (
     error_figures,
     excitation,
     identification_scenario,
@@ -19,13 +21,11 @@ from tracking.identify import (
     plant_fingerprint,
     record,
 )
-from tracking.mujoco_plant import plant_scenario
-from tracking.plant_model import ArcModel, EulerModel
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
-from tracking.sim.mujoco_sim import MujocoSimulator
-from tracking.world import MODELS_DIR
+from tracking.plants.mujoco_plant import plant_scenario
+from tracking.plants.mujoco_sim import MujocoSimulator
+from tracking.plants.prediction import ArcModel, EulerModel
+from tracking.plants.world import MODELS_DIR
+from tracking.problem.scenario import load_scenario
 
 
 def test_kinematic_plant_predicts_with_the_reports_euler_step():

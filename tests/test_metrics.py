@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from tracking.metrics import compute_metrics, discounted_cost, seed_error, tracking_error
-from tracking.model import stage_cost
-from tracking.scenario import load_scenario
+from tracking.problem.dynamics import stage_cost
+from tracking.problem.metrics import compute_metrics, discounted_cost, seed_error, tracking_error
+from tracking.problem.scenario import load_scenario
 
 
 @pytest.fixture

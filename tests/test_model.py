@@ -5,7 +5,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from tracking.model import (
+from tracking.problem.dynamics import (
     error_step,
     heading_cost,
     stage_cost,

@@ -4,12 +4,11 @@ commands, the noise injection, collisions and reproducibility."""
 import numpy as np
 import pytest
 
-from tracking._mujoco import mujoco
-from tracking.errors import OptionError
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator, plant_scenario
-from tracking.sim.mujoco_sim import MujocoOptions, MujocoSimulator
-from tracking.world import (
+from tracking.core.errors import OptionError
+from tracking.plants import make_simulator, plant_scenario
+from tracking.plants._mujoco import mujoco
+from tracking.plants.mujoco_sim import MujocoOptions, MujocoSimulator
+from tracking.plants.world import (
     OBSTACLE_HEIGHT,
     WALL_NAMES,
     WorldGeoms,
@@ -17,6 +16,7 @@ from tracking.world import (
     footprint_radius,
     obstacle_name,
 )
+from tracking.problem.scenario import load_scenario
 
 OPEN = {"robot.start": [-1.0, -1.0, 0.0], "arena.obstacles": []}
 
@@ -177,7 +177,7 @@ def test_a_free_path_counts_no_collision():
 
 def test_run_loop_counts_mujoco_collisions():
     from tracking.controllers import make_controller
-    from tracking.run import run
+    from tracking.experiments.run import run
 
     sc = mujoco_scenario("lissajous", {"robot.start": [0.0, 0.0, 0.0],
                                        "arena.obstacles": [[1.0, 0.0, 0.3]],
@@ -222,7 +222,7 @@ def test_frame_hook_is_called_at_its_period():
 
 
 def test_model_files_compile_on_their_own_and_the_world_round_trips_to_xml():
-    from tracking.world import MODELS_DIR, build_spec
+    from tracking.plants.world import MODELS_DIR, build_spec
 
     robot = mujoco.MjModel.from_xml_path(str(MODELS_DIR / "diffdrive.xml"))
     scene = mujoco.MjModel.from_xml_path(str(MODELS_DIR / "scene.xml"))

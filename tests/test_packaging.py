@@ -27,11 +27,13 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     for f in ("tracking/models/scene.xml", "tracking/models/diffdrive.xml",
               "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml",
-              "tracking/cli/__init__.py", "tracking/cli/run.py", "tracking/arguments.py"):
+              "tracking/interfaces/cli/__init__.py", "tracking/interfaces/cli/run.py",
+              "tracking/experiments/arguments.py"):
         assert f in names
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
-    code = ("import tracking.world as w; from tracking.scenario import load_scenario; "
+    code = ("import tracking.plants.world as w; "
+            "from tracking.problem.scenario import load_scenario; "
             "m = w.build_model(load_scenario('lissajous')); print(w.MODELS_DIR, m.ngeom)")
     env = dict(os.environ, PYTHONPATH=str(site))
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path,
@@ -43,22 +45,23 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
 
 def test_layers_point_down_nothing_below_the_cli_imports_it():
     """library <- bench <- CLI: only the command line's own package and ``__main__`` import
-    ``tracking.cli``; the console script and ``python -m tracking`` reach it."""
+    ``tracking.interfaces.cli``; the console script and ``python -m tracking`` reach it."""
     import ast
 
     offenders = []
     for path in sorted((ROOT / "tracking").rglob("*.py")):
         rel = path.relative_to(ROOT)
-        if rel.parts[:2] == ("tracking", "cli") or rel == Path("tracking/__main__.py"):
+        if (rel.parts[:3] == ("tracking", "interfaces", "cli")
+                or rel == Path("tracking/__main__.py")):
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            offenders += [f"{rel}: {n}" for n in names if n == "tracking.cli"
-                          or n.startswith(("tracking.cli.", "tracking.cli_"))]
+            offenders += [f"{rel}: {n}" for n in names if n == "tracking.interfaces.cli"
+                          or n.startswith(("tracking.interfaces.cli.", "tracking.cli_"))]
     assert offenders == []
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    assert scripts == {"tracking": "tracking.cli:main"}
+    assert scripts == {"tracking": "tracking.interfaces.cli:main"}
     out = subprocess.run([sys.executable, "-m", "tracking", "--help"], capture_output=True,
                          text=True, timeout=60, cwd=ROOT,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))

@@ -103,7 +103,7 @@ def test_readme_block_runs(block: Block, tmp_path):
     if block.skip:
         pytest.skip(block.skip)
     if block.kind == "toml":
-        from tracking.scenario import scenario_from_dict
+        from tracking.problem.scenario import scenario_from_dict
 
         scenario_from_dict(tomllib.loads(block.code), source=block.id)
         return

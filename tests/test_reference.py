@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from tracking.errors import ScenarioError
-from tracking.reference import Circle, Lissajous
-from tracking.scenario import load_scenario
+from tracking.core.errors import ScenarioError
+from tracking.problem.reference import Circle, Lissajous
+from tracking.problem.scenario import load_scenario
 
 
 def test_lissajous_matches_the_course_definition():

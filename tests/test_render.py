@@ -10,11 +10,11 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from tracking._mujoco import mujoco
-from tracking.cli import main
-from tracking.errors import OptionError
-from tracking.render import VideoOptions, VideoRecorder
-from tracking.scenario import load_scenario
+from tracking.core.errors import OptionError
+from tracking.interfaces.cli import main
+from tracking.output.render import VideoOptions, VideoRecorder
+from tracking.plants._mujoco import mujoco
+from tracking.problem.scenario import load_scenario
 
 SMALL = ["--set", "video.width=320", "--set", "video.height=240"]
 REPO = Path(__file__).resolve().parent.parent
@@ -149,7 +149,7 @@ def test_bench_mujoco_prints_and_writes_its_figures(tmp_path, capsys):
 def _rendered_at(scenario, options, pose, t):
     """The frame a recorder draws for the robot at ``pose`` and time ``t`` with the full
     physics pipeline (mj_forward), as the MuJoCo plant's frames are."""
-    from tracking.world import BASE_JOINT, yaw_quat
+    from tracking.plants.world import BASE_JOINT, yaw_quat
 
     with VideoRecorder(REPO / "unused.mp4", scenario, options) as rec:
         data = mujoco.MjData(rec.model)
@@ -163,9 +163,9 @@ def _rendered_at(scenario, options, pose, t):
 @pytest.mark.parametrize("camera", ["top", "follow"])
 def test_kinematic_video_frames_show_what_the_physics_would(tmp_path, camera):
     from tracking.controllers import make_controller
-    from tracking.render import open_video
-    from tracking.run import run
-    from tracking.sim import make_simulator
+    from tracking.experiments.run import run
+    from tracking.output.render import open_video
+    from tracking.plants import make_simulator
 
     sc = load_scenario("lissajous", {"time.duration": 20.0})
     options = VideoOptions(width=320, height=240, fps=5, speed=2, trail=False, camera=camera)

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from tracking.controllers import make_controller
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.experiments.run import run
+from tracking.plants import make_simulator
+from tracking.problem.scenario import load_scenario
 
 
 def _run(noise=False, seed=0, scenario="lissajous"):
@@ -88,8 +88,8 @@ def test_a_simulator_built_for_another_scenario_is_refused():
 
 
 def test_the_plants_scenario_is_an_explicit_step_run_does_not_swap_it():
-    from tracking.sim import plant_scenario
-    from tracking.sim.mujoco_sim import MujocoSimulator
+    from tracking.plants import plant_scenario
+    from tracking.plants.mujoco_sim import MujocoSimulator
 
     sc = load_scenario("lissajous", {"time.duration": 2.0})
     assert plant_scenario("kinematic", sc) is sc
@@ -107,10 +107,10 @@ def test_the_plants_scenario_is_an_explicit_step_run_does_not_swap_it():
 def test_one_plant_module_steps_the_simulator_and_the_suite():
     import inspect
 
-    from tracking import suite
-    from tracking.mujoco_plant import MujocoPlant
-    from tracking.sim import mujoco_sim, plant_scenario
-    from tracking.suite import adapter, diffdrive
+    from tracking.interfaces import suite
+    from tracking.interfaces.suite import adapter, diffdrive
+    from tracking.plants import mujoco_sim, plant_scenario
+    from tracking.plants.mujoco_plant import MujocoPlant
 
     env = suite.load("diffdrive", "circle")
     sim = mujoco_sim.MujocoSimulator(plant_scenario("mujoco", load_scenario("circle")))

@@ -1,5 +1,5 @@
-"""The safety filter (tracking/safety.py): any controller, its control checked on the plant's
-model and replaced when unsafe; interventions counted in the result file."""
+"""The safety filter (tracking/controllers/safety.py): any controller, its control checked on
+the plant's model and replaced when unsafe; interventions counted in the result file."""
 
 import json
 
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from tracking.controllers import make_controller
-from tracking.plant_model import EulerModel
-from tracking.run import run
-from tracking.safety import ClearanceCheck, SafetyFilter, SafetyOptions, chord_sag
-from tracking.scenario import load_scenario
-from tracking.sim import make_simulator
+from tracking.controllers.safety import ClearanceCheck, SafetyFilter, SafetyOptions, chord_sag
+from tracking.experiments.run import run
+from tracking.plants import make_simulator
+from tracking.plants.prediction import EulerModel
+from tracking.problem.scenario import load_scenario
 
 
 def run_baseline(seed: int, safety: dict | None, scenario=None):
@@ -35,8 +35,8 @@ def test_the_filter_keeps_the_blind_baseline_further_out_in_mujoco():
     seeds 8, 11, 15 and 17 (4 of 20, measured); the margin for a controller blind to
     obstacles (BLIND_MARGIN, by default) keeps it off. CEC and GPI keep their own margins,
     and the filter none beyond its noise tube."""
-    from tracking.safety import BLIND_MARGIN
-    from tracking.sim import plant_scenario
+    from tracking.controllers.safety import BLIND_MARGIN
+    from tracking.plants import plant_scenario
 
     sc = plant_scenario("mujoco", load_scenario("lissajous"))
     for seed in (8, 11, 15, 17):
@@ -104,7 +104,7 @@ def test_the_filter_wraps_cec_and_gpi_and_keeps_their_names(name):
 
 
 def test_the_filter_works_through_the_suite_adapter():
-    from tracking import suite
+    from tracking.interfaces import suite
 
     env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 1})
     ctrl = make_controller("baseline", None, {"filter": True})

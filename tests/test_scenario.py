@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from tracking.errors import ScenarioError
-from tracking.scenario import load_scenario, parse_value
+from tracking.core.errors import ScenarioError
+from tracking.problem.scenario import load_scenario, parse_value
 
 
 def test_builtin_report_scenario_is_the_reports_problem():

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from tracking.errors import ScenarioError
-from tracking.scenario import WALL_MARGIN, load_scenario, scenario_warnings
+from tracking.core.errors import ScenarioError
+from tracking.problem.scenario import WALL_MARGIN, load_scenario, scenario_warnings
 
 
 def test_a_reference_leaving_the_arena_is_an_error_naming_where(cli):

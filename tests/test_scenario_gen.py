@@ -4,8 +4,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tracking.scenario import load_scenario
-from tracking.scenario_gen import PASSAGE, generate, solvability_problems
+from tracking.problem.generate import PASSAGE, generate, solvability_problems
+from tracking.problem.scenario import load_scenario
 
 REGRESSION = Path(__file__).resolve().parents[1] / "tracking" / "scenarios" / "generated"
 

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 from dm_control.rl import control
 
-from tracking import suite
 from tracking.controllers import make_controller
-from tracking.errors import OptionError, ScenarioError
-from tracking.model import stage_cost
-from tracking.run import run
-from tracking.scenario import load_scenario
-from tracking.sim import plant_scenario
-from tracking.sim.mujoco_sim import MujocoSimulator
-from tracking.suite import diffdrive
+from tracking.core.errors import OptionError, ScenarioError
+from tracking.experiments.run import run
+from tracking.interfaces import suite
+from tracking.interfaces.suite import diffdrive
+from tracking.plants import plant_scenario
+from tracking.plants.mujoco_sim import MujocoSimulator
+from tracking.problem.dynamics import stage_cost
+from tracking.problem.scenario import load_scenario
 
 TASKS = [pytest.param(d, t, id=f"{d}/{t}") for d, t in suite.ALL_TASKS]
 ROOT = Path(__file__).resolve().parent.parent
@@ -368,9 +368,9 @@ def test_physics_renders_from_two_cameras():
 def gpi_policy(tmp_path_factory):
     """A small GPI policy of the default scenario as the MuJoCo plant sees it (the chassis
     footprint as robot radius), solved once for the module."""
-    from tracking.gpi import solve_policy
-    from tracking.gpi.options import GPIOptions
-    from tracking.gpi.policy_file import save_policy
+    from tracking.controllers.gpi import solve_policy
+    from tracking.controllers.gpi.options import GPIOptions
+    from tracking.controllers.gpi.policy_file import save_policy
 
     options = GPIOptions(n_xy=15, xy_center_spacing=0.08, n_theta=12,
                          theta_center_spacing=0.3, n_v=5, n_w=7, cache=False)
@@ -456,7 +456,7 @@ def test_suite_video_script_renders_an_mp4_from_the_physics(tmp_path, capsys):
 
 
 def test_bench_suite_prints_and_writes_its_figures(tmp_path, capsys):
-    from tracking.cli import main
+    from tracking.interfaces.cli import main
 
     out = tmp_path / "bench.json"
     assert main(["bench", "suite", "--task", "circle", "--episodes", "1", "--json",

@@ -12,8 +12,15 @@ from pathlib import Path
 import pytest
 
 from tracking.controllers import CONTROLLERS
-from tracking.errors import UserError
-from tracking.sweep import SweepSpec, aggregate, parse_grid, parse_seeds, read_rows, run_sweep
+from tracking.core.errors import UserError
+from tracking.experiments.sweep import (
+    SweepSpec,
+    aggregate,
+    parse_grid,
+    parse_seeds,
+    read_rows,
+    run_sweep,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMING = {"run_wall_s", "step_time_ms.mean", "step_time_ms.median", "step_time_ms.p99",
@@ -155,7 +162,7 @@ def test_sweep_cli_rejects_bad_keys_before_running(cli, tmp_path):
 
 
 def test_report_keeps_zero_means_and_picks_the_best_by_the_metrics_direction():
-    from tracking.sweep.report import best_record
+    from tracking.experiments.sweep.report import best_record
 
     def rec(name, mean):
         return {"name": name, "metrics": {"collisions": {"mean": mean, "ci95": None},
@@ -238,7 +245,7 @@ def test_ray_imported_before_the_sweep_is_refused_rather_than_exposed(tmp_path):
     # A process that imported Ray in cluster mode (Ray's default on Linux) cannot have a
     # loopback-only local instance: the sweep refuses in one line and starts no Ray at all.
     code = ("import ray, sys\n"
-            "from tracking.cli import main\n"
+            "from tracking.interfaces.cli import main\n"
             f"sys.exit(main(['sweep', '--backend', 'ray', '--out', {str(tmp_path / 's')!r},"
             " '--quiet']))\n")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -280,7 +287,7 @@ def test_resume_of_a_damaged_sweep_is_one_line_and_says_what_it_skipped(cli, tmp
 
 
 def test_report_legend_names_each_other_key_with_its_value():
-    from tracking.sweep.report import legend_label
+    from tracking.experiments.sweep.report import legend_label
 
     assert legend_label("cec / kinematic", ["cost.R", "cost.q"], [1, 10]) == \
         "cec / kinematic (cost.R = 1, cost.q = 10)"

@@ -19,9 +19,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from tracking.scenario import load_scenario
-from tracking.sweep import read_rows
-from tracking.tune import (
+from tracking.experiments.sweep import read_rows
+from tracking.experiments.tune import (
     TuneSpec,
     collision_penalty,
     error_bound,
@@ -29,7 +28,8 @@ from tracking.tune import (
     run_study,
     score,
 )
-from tracking.tune.study import open_study
+from tracking.experiments.tune.study import open_study
+from tracking.problem.scenario import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT = ["--set", "time.duration=15"]  # 30 steps

@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 from tracking.controllers.cec import CecOptions
-from tracking.gpi.options import GPIOptions
-from tracking.scenario import load_scenario
+from tracking.controllers.gpi.options import GPIOptions
+from tracking.problem.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "tuned_table.py"

@@ -4,10 +4,10 @@ saturation."""
 import numpy as np
 import pytest
 
-from tracking._mujoco import mujoco
-from tracking.scenario import load_scenario
-from tracking.wheels import WheelGeometry
-from tracking.world import build_model, build_spec
+from tracking.plants._mujoco import mujoco
+from tracking.plants.wheels import WheelGeometry
+from tracking.plants.world import build_model, build_spec
+from tracking.problem.scenario import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +87,7 @@ def _steady_twist(model, command, seconds=3.0):
     """Hold ``command`` (wheel speeds) on the compiled model from rest in open space and
     return the chassis's measured (forward speed, yaw rate), averaged over the last
     second."""
-    from tracking.world import BASE_JOINT
+    from tracking.plants.world import BASE_JOINT
 
     data = mujoco.MjData(model)
     data.ctrl[:] = command

@@ -1,3 +1,3 @@
-from tracking.cli import main
+from tracking.interfaces.cli import main
 
 raise SystemExit(main())

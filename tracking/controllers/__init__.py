@@ -6,13 +6,13 @@ import importlib
 from typing import Any
 
 from tracking.controllers.base import Controller
-from tracking.errors import UserError
-from tracking.options import build_options
+from tracking.core.errors import UserError
+from tracking.core.options import build_options
 
 CONTROLLERS: dict[str, str] = {
     "baseline": "tracking.controllers.baseline:BaselineController",
     "cec": "tracking.controllers.cec:CecController",
-    "gpi": "tracking.controllers.gpi:GPIController",
+    "gpi": "tracking.controllers.gpi.controller:GPIController",
 }
 
 
@@ -29,8 +29,8 @@ def make_controller(name: str, options: dict[str, Any] | None = None,
                     safety: dict[str, Any] | None = None) -> Controller:
     """Build controller ``name``; ``options`` are its ``--set name.KEY`` values, ``safety``
     the ``--set safety.KEY`` ones (``safety.filter = true`` wraps it in the safety filter,
-    :mod:`tracking.safety`)."""
-    from tracking.safety import wrap_safety
+    :mod:`tracking.controllers.safety`)."""
+    from tracking.controllers.safety import wrap_safety
 
     cls = controller_class(name)
     return wrap_safety(cls(build_options(cls.Options, name, options)), safety)

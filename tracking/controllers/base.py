@@ -8,8 +8,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from tracking.plant_model import EulerModel, PlantModel
-from tracking.scenario import Scenario
+from tracking.plants.prediction import EulerModel, PlantModel
+from tracking.problem.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,13 @@ class Controller(ABC):
     ``model`` is the prediction model of the plant the controller was reset for; a
     controller that predicts uses it, never a model of its own.
 
+    ``u_prev`` is the command that was applied over the last period (at rest, the
+    control box's point nearest zero, before the first step). The loop that drives the
+    controller owns it: after each step it calls :meth:`applied` with the command the plant
+    received, which may differ from the one ``act`` returned (a safety filter
+    intervened). A controller whose prediction depends on the previous command reads
+    ``self.u_prev``; it keeps no tracker of its own.
+
     ``solver_failures`` counts calls that fell back to a safe control. ``plan()`` gives the
     predicted positions over the horizon (N, 2) for plots and videos, or None.
     """
@@ -32,21 +39,29 @@ class Controller(ABC):
     name: ClassVar[str]
     Options: ClassVar[type] = NoOptions
     #: True when the controller keeps clear of obstacles and walls itself (the safety
-    #: filter then keeps no extra margin of its own, see tracking.safety.BLIND_MARGIN)
+    #: filter then keeps no extra margin of its own, see tracking.controllers.safety.BLIND_MARGIN)
     avoids_obstacles: ClassVar[bool] = False
 
     def __init__(self, options: Any = None):
         self.options = options if options is not None else self.Options()
         self.solver_failures = 0
         self.scenario: Scenario | None = None
+        self.u_prev = np.zeros(2)
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         """Prepare a run of ``scenario`` on a plant whose prediction model is ``model``
-        (:meth:`tracking.sim.base.Simulator.prediction_model`; None: the kinematic plant's,
+        (:meth:`tracking.plants.base.Simulator.prediction_model`; None: the kinematic plant's,
         the report's Euler step)."""
         self.scenario = scenario
         self.model = model if model is not None else EulerModel()
         self.solver_failures = 0
+        self.u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
+
+    def applied(self, u: np.ndarray) -> None:
+        """The loop's word that ``u`` was applied over the period just simulated: the
+        previous command of the next :meth:`act`. A wrapper (the safety filter) passes it
+        on to the controller it wraps."""
+        self.u_prev = np.array(u, dtype=float)
 
     @abstractmethod
     def act(self, k: int, state: np.ndarray) -> np.ndarray:

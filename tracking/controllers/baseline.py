@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracking.controllers.base import Controller
-from tracking.errors import OptionError
-from tracking.model import wrap_angle
+from tracking.core.errors import OptionError
+from tracking.problem.dynamics import wrap_angle
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ reference window r_k..r_{k+T} (headings unwrapped along it)::
          p_t inside the walls by radius + margin, give or take s_t,     s_t ≥ 0,
 
 where p_t = p̃_t + r_t, ℓ and q_T are the stage and terminal costs of
-:mod:`tracking.model` and g its error dynamics (no second copy here). The position
+:mod:`tracking.problem.dynamics` and g its error dynamics (no second copy here). The position
 constraints apply at t = 1..T-1 as in the report's code (t = 0 is the measured
 position; ``constrain_final`` adds t = T, and T = 1 constrains t = 1). The slacks with
 the exact (L1) penalty ρ leave the solution unchanged whenever the hard problem is
@@ -43,10 +43,10 @@ import casadi as ca
 import numpy as np
 
 from tracking.controllers.base import Controller
-from tracking.errors import OptionError
-from tracking.model import error_state, stage_cost, terminal_cost, wrap_angle
-from tracking.plant_model import EulerModel, PlantModel
-from tracking.scenario import Scenario
+from tracking.core.errors import OptionError
+from tracking.plants.prediction import EulerModel, PlantModel
+from tracking.problem.dynamics import error_state, stage_cost, terminal_cost, wrap_angle
+from tracking.problem.scenario import Scenario
 
 SOLVERS = ("auto", "sqp", "ipopt")
 HESSIANS = ("auto", "exact", "gauss-newton")
@@ -151,7 +151,7 @@ class CecProblem:
     error, the reference window, one pose per row, and the command applied over the last
     period, which a plant with an actuator response remembers).
 
-    The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plant_model`):
+    The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plants.prediction`):
     e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Obstacle constraints hold at the
     stages and at ``path_points`` points of each step's chord up to the last constrained
     stage, there with the model's largest path-to-chord distance added (walls are

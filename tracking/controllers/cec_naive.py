@@ -10,8 +10,8 @@ import casadi as ca
 import numpy as np
 
 from tracking.controllers.base import Controller
-from tracking.errors import OptionError
-from tracking.model import error_state, error_step, stage_cost, terminal_cost
+from tracking.core.errors import OptionError
+from tracking.problem.dynamics import error_state, error_step, stage_cost, terminal_cost
 
 
 @dataclass(frozen=True)

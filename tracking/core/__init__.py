@@ -1,0 +1,1 @@
+"""The bottom layer: errors, option dataclasses and file rules that every other layer uses."""

@@ -1,0 +1,2 @@
+"""Experiments: the run loop, sweeps, tuning studies and benchmarks, and the ``--set``
+options registry they share."""

@@ -1,0 +1,219 @@
+"""The safety benchmark: controllers × plants × (safety filter off/on) over a set of
+scenarios and seeds, on the sweep engine's workers (a local process pool or Ray).
+
+For each controller, plant and filter setting it reports the runs with a collision, the
+collision steps, the worst clearance, the mean ``tracking_error`` and its ratio to the
+baseline's (same plant, filter setting, scenarios and seeds), solver failures, GPI's
+recoveries, the filter's interventions and the median controller time per step.
+
+The default set is the committed regression set (:data:`REGRESSION_SET`, 30 scenarios
+of ``tracking scenarios generate --seed 11``). The command line lives in
+:mod:`tracking.experiments.bench` (``tracking bench safety``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tracking.core.errors import UserError
+from tracking.experiments.sweep.spec import Task
+
+REGRESSION_SET = Path(__file__).resolve().parents[2] / "scenarios" / "generated"
+
+
+def scenario_files(folder: str | Path) -> list[str]:
+    """The scenario files (``*.toml``) of ``folder``, sorted."""
+    d = Path(folder)
+    if not d.is_dir():
+        raise UserError(f"--scenarios {d}: not a folder")
+    files = sorted(str(p) for p in d.glob("*.toml"))
+    if not files:
+        raise UserError(f"--scenarios {d}: holds no scenario file (*.toml)")
+    return files
+
+
+@dataclass(frozen=True)
+class SafetyBench:
+    """What to run: every scenario × controller × plant × filter setting × seed."""
+
+    scenarios: tuple[str, ...]
+    controllers: tuple[str, ...] = ("baseline", "cec", "gpi")
+    sims: tuple[str, ...] = ("kinematic",)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    filters: tuple[bool, ...] = (False, True)
+    noise: bool = True
+    fixed: tuple[tuple[str, Any], ...] = ()  # --set items for every run
+
+    def tasks(self) -> list[Task]:
+        out = []
+        for sc, ctrl, sim, filt, seed in itertools.product(
+                self.scenarios, self.controllers, self.sims, self.filters, self.seeds):
+            out.append(Task(sc, ctrl, sim, seed, self.noise, (("safety.filter", filt),),
+                            self.fixed))
+        return out
+
+    def validate(self) -> None:
+        """Load every scenario with the fixed overrides and check the options before any
+        run, so a typo is one error now, not a column of failed rows."""
+        from tracking.controllers import controller_class
+        from tracking.controllers.safety import SafetyOptions
+        from tracking.core.options import build_options
+        from tracking.plants import simulator_class
+        from tracking.problem.scenario import load_scenario
+
+        scenario_sets, option_sets = split_sets(self.fixed)
+        for path in self.scenarios:
+            load_scenario(path, scenario_sets)
+        for ns, values in option_sets.items():
+            if ns == "safety":
+                build_options(SafetyOptions, ns, values)
+            elif ns in self.controllers:
+                build_options(controller_class(ns).Options, ns, values)
+            elif ns in self.sims:
+                build_options(simulator_class(ns).Options, ns, values)
+
+
+def split_sets(fixed: Sequence[tuple[str, Any]]) -> tuple[dict[str, Any], dict[str, dict]]:
+    """Fixed ``--set`` pairs split into scenario overrides and options by namespace."""
+    scenario_tables = {"name", "time", "robot", "noise", "reference", "arena", "cost"}
+    scenario: dict[str, Any] = {}
+    options: dict[str, dict[str, Any]] = {}
+    for key, value in fixed:
+        top, _, rest = key.partition(".")
+        if top in scenario_tables:
+            scenario[key] = value
+        else:
+            options.setdefault(top, {})[rest] = value
+    return scenario, options
+
+
+def run_tasks(tasks: Sequence[Task], *, backend: str = "local", workers: int = 1,
+              address: str | None = None,
+              on_row: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """Run ``tasks`` on the sweep engine's backend; the rows, in task order.
+
+    GPI solves one policy per scenario (cached on disk): one GPI run per scenario goes
+    first, so parallel workers do not solve the same policy side by side."""
+    from tracking.experiments.sweep.execute import run_local, run_ray
+
+    rows: dict[str, dict[str, Any]] = {}
+
+    def keep(row: dict[str, Any]) -> None:
+        rows[row["task_id"]] = row
+        if on_row is not None:
+            on_row(row)
+
+    first, seen = [], set()
+    for t in tasks:
+        if t.controller == "gpi" and t.scenario not in seen:
+            seen.add(t.scenario)
+            first.append(t)
+    rest = [t for t in tasks if t not in first]
+    for batch in (first, rest):
+        if not batch:
+            continue
+        if backend == "local":
+            run_local(batch, workers, keep)
+        elif backend == "ray":
+            run_ray(batch, workers, address, keep)
+        else:
+            raise UserError(f"--backend: unknown backend {backend!r} (local, ray)")
+    return [rows[t.task_id] for t in tasks]
+
+
+def _filter_of(row: dict[str, Any]) -> bool:
+    return bool(row.get("safety.filter", False))
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One record per (plant, filter, controller): the benchmark's figures."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["sim"], _filter_of(r), r["controller"]), []).append(r)
+    out = []
+    for (sim, filt, ctrl), members in groups.items():
+        ok = [r for r in members if r.get("status") == "ok"]
+        rec: dict[str, Any] = {"sim": sim, "filter": filt, "controller": ctrl,
+                               "runs": len(members), "failed_runs": len(members) - len(ok)}
+        if ok:
+            rec.update(
+                runs_with_collision=sum(r["collisions"] > 0 for r in ok),
+                collision_steps=sum(int(r["collisions"]) for r in ok),
+                worst_clearance=min(float(r["min_clearance"]) for r in ok),
+                mean_tracking_error=statistics.fmean(float(r["tracking_error"]) for r in ok),
+                solver_failures=sum(int(r["solver_failures"]) for r in ok),
+                recoveries=sum(int(r.get("counters.recoveries", 0)) for r in ok),
+                interventions=sum(int(r.get("counters.interventions", 0)) for r in ok),
+                step_ms_median=statistics.median(float(r["step_time_ms.median"]) for r in ok),
+                collided=sorted({f"{Path(r['scenario']).stem}#{r['seed']}" for r in ok
+                                 if r["collisions"] > 0}),
+            )
+        out.append(rec)
+    # the ratio to the baseline over the same scenarios and seeds
+    te = {(r["sim"], _filter_of(r), r["controller"], r["scenario"], r["seed"]):
+          float(r["tracking_error"]) for r in rows if r.get("status") == "ok"}
+    for rec in out:
+        mine = [(v, te.get((sim, filt, "baseline", sc, seed)))
+                for (sim, filt, ctrl, sc, seed), v in te.items()
+                if (sim, filt, ctrl) == (rec["sim"], rec["filter"], rec["controller"])]
+        pairs = [(a, b) for a, b in mine if b is not None]
+        base = sum(b for _, b in pairs)
+        rec["ratio_to_baseline"] = sum(a for a, _ in pairs) / base if base > 0 else None
+    # the filter's cost: median step time with it on against off, same runs otherwise
+    for rec in out:
+        if rec["filter"]:
+            off = next((o for o in out if (o["sim"], o["controller"], o["filter"]) ==
+                        (rec["sim"], rec["controller"], False)), None)
+            if off is not None and "step_ms_median" in off and "step_ms_median" in rec:
+                rec["filter_overhead_ms"] = rec["step_ms_median"] - off["step_ms_median"]
+                if off.get("mean_tracking_error"):
+                    rec["tracking_error_vs_off"] = (rec["mean_tracking_error"]
+                                                    / off["mean_tracking_error"])
+    out.sort(key=lambda r: (r["sim"], r["filter"], r["controller"]))
+    return out
+
+
+def _f(v: Any, digits: int) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
+    """The figures as a Markdown table, one row per plant × filter × controller."""
+    head = ["plant", "controller", "filter", "runs", "runs with a collision",
+            "collision steps", "worst clearance [m]", "mean tracking_error", "× baseline",
+            "solver failures", "GPI recoveries", "filter interventions", "median ms/step"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in summary:
+        if "mean_tracking_error" not in r:
+            lines.append(f"| {r['sim']} | {r['controller']} | {'on' if r['filter'] else 'off'}"
+                         f" | {r['runs']} (all failed) |" + " – |" * (len(head) - 4))
+            continue
+        failed = f" ({r['failed_runs']} failed)" if r["failed_runs"] else ""
+        cells = [r["sim"], r["controller"], "on" if r["filter"] else "off",
+                 f"{r['runs']}{failed}", str(r["runs_with_collision"]),
+                 str(r["collision_steps"]), _f(r["worst_clearance"], 3),
+                 _f(r["mean_tracking_error"], 1), _f(r["ratio_to_baseline"], 2),
+                 str(r["solver_failures"]), str(r["recoveries"]), str(r["interventions"]),
+                 _f(r["step_ms_median"], 3)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def result_json(bench: SafetyBench, summary: list[dict[str, Any]],
+                rows: list[dict[str, Any]]) -> dict[str, Any]:
+    return {"scenarios": [Path(s).name for s in bench.scenarios],
+            "controllers": list(bench.controllers), "sims": list(bench.sims),
+            "seeds": list(bench.seeds), "filters": list(bench.filters), "noise": bench.noise,
+            "fixed": [list(kv) for kv in bench.fixed], "summary": summary,
+            "failed": [{"scenario": Path(r["scenario"]).name, "controller": r["controller"],
+                        "sim": r["sim"], "seed": r["seed"], "error": r.get("error", "")}
+                       for r in rows if r.get("status") != "ok"]}
+
+
+__all__ = ["REGRESSION_SET", "SafetyBench", "markdown_table", "result_json", "run_tasks",
+           "scenario_files", "split_sets", "summarize"]

@@ -1,0 +1,89 @@
+"""Parameter sweeps and Monte Carlo over seeds, locally or on a Ray cluster."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from tracking.experiments.sweep.spec import SweepSpec, Task, parse_grid, parse_names, parse_seeds
+from tracking.experiments.sweep.store import SweepStore, aggregate, read_rows
+
+__all__ = ["SweepSpec", "SweepStore", "Task", "aggregate", "parse_grid", "parse_names",
+           "parse_seeds", "read_rows", "run_sweep", "validate"]
+
+
+def validate(spec: SweepSpec) -> None:
+    """Check every configuration's scenario and options before any run starts, so a typo
+    is one clear error now rather than a column of failed rows later."""
+    from tracking.experiments.arguments import check_option_sets, parse_sets
+    from tracking.plants import make_simulator, plant_scenario
+    from tracking.problem.scenario import load_scenario
+
+    seen = set()
+    for task in spec.tasks():
+        if (task.controller, task.sim, task.settings) in seen:
+            continue
+        seen.add((task.controller, task.sim, task.settings))
+        scenario_sets, option_sets = parse_sets(task.set_items())
+        scenario = plant_scenario(task.sim, load_scenario(task.scenario, scenario_sets))
+        check_option_sets(option_sets)
+        # building the plant checks what only it can (MuJoCo: dt against its timestep)
+        make_simulator(task.sim, scenario, noise=task.noise,
+                       options=option_sets.get(task.sim)).close()
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    resume: bool = False,
+    retry_failed: bool = False,
+    progress: bool = True,
+) -> SweepStore:
+    """Run every task of ``spec`` not already in ``out_dir``, appending rows as they
+    finish, then write the aggregates. Returns the store with all rows."""
+    from tracking.experiments.sweep.execute import run_local, run_ray
+
+    validate(spec)
+    workers = workers or os.cpu_count() or 1
+    store = SweepStore(out_dir, spec)
+    store.open(resume=resume, retry_failed=retry_failed)
+    tasks = store.pending(spec.tasks())
+    if resume:
+        total = len(spec.tasks())
+        logging.getLogger("tracking").info(
+            f"sweep: resuming {out_dir}: skipping {total - len(tasks)} of {total} runs "
+            f"already recorded, {len(tasks)} to run")
+    bar: Any = None
+    if progress and tasks:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(spec.tasks()), initial=len(spec.tasks()) - len(tasks),
+                   unit="run", desc="sweep", smoothing=0.1)
+
+    def on_row(row: dict[str, Any]) -> None:
+        store.append(row)
+        if bar is not None:
+            failed = sum(r.get("status") != "ok" for r in store.rows.values())
+            bar.set_postfix(failed=failed, refresh=False)
+            bar.update(1)
+
+    try:
+        if backend == "local":
+            run_local(tasks, workers, on_row)
+        elif backend == "ray":
+            run_ray(tasks, workers, address, on_row)
+        else:
+            from tracking.core.errors import UserError
+
+            raise UserError(f"--backend: unknown backend {backend!r} (local, ray)")
+    finally:
+        if bar is not None:
+            bar.close()
+        store.write_aggregate()
+    return store

@@ -1,0 +1,96 @@
+"""``tracking bench suite``: control steps per second of a dm_control suite environment
+driven by uniformly random actions, measured side by side with the bare MuJoCo plant
+(``MujocoSimulator.step``) on the same scenario from the same start with the same controls,
+so the suite's own overhead (observation, reward, dm_env bookkeeping) shows."""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+
+import numpy as np
+
+from tracking.core.files import check_outputs, write_json_atomic
+from tracking.experiments.arguments import seed
+
+
+def register(sub) -> None:
+    p = sub.add_parser("suite", help="dm_control suite: control steps per second",
+                       description="Step a tracking.interfaces.suite environment with uniformly "
+                       "random actions for whole episodes and print the median control steps per "
+                       "second, next to the bare MuJoCo plant stepping the same controls.")
+    p.add_argument("--task", default="lissajous_noisy",
+                   help="a task of the diffdrive domain (default: lissajous_noisy)")
+    p.add_argument("--episodes", type=int, default=5, help="episodes timed (default: 5)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the actions and the noise")
+    p.add_argument("--json", metavar="PATH", help="write the figures here")
+    p.add_argument("--force", action="store_true", help="overwrite --json")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tracking.core.errors import UserError
+    from tracking.interfaces import suite
+    from tracking.plants.mujoco_sim import MujocoSimulator
+
+    check_outputs({"--json": args.json}, args.force)
+    if args.episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    if ("diffdrive", args.task) not in suite.ALL_TASKS:
+        names = ", ".join(t for _, t in suite.ALL_TASKS)
+        raise UserError(f"--task {args.task}: unknown task (choose from {names})")
+    env = suite.load("diffdrive", args.task, task_kwargs={"random": args.seed})
+    task = env.task
+    spec = env.action_spec()
+    rng = np.random.RandomState(args.seed)
+    sim = MujocoSimulator(task.scenario, noise=task.noise)
+
+    # Side by side, step by step: each control step of the suite, then the same control on
+    # the bare plant (from the same start), so both see the machine's load alike.
+    suite_sps, plant_sps, steps = [], [], 0
+    clock = time.perf_counter
+    for episode in range(args.episodes):
+        env.reset()
+        sim.reset(args.seed + episode)
+        sim.plant.set_pose(env.physics.pose())
+        sim.plant.finish()
+        sim.rng = copy.deepcopy(task.noise_rng)  # the same noise: the same trajectory, bit for bit
+        ts, steps, suite_s, plant_s = None, 0, 0.0, 0.0
+        while ts is None or not ts.last():
+            a = rng.uniform(spec.minimum, spec.maximum)
+            u = task.control_from_action(a)
+            t0 = clock()
+            ts = env.step(a)
+            t1 = clock()
+            sim.step(u)
+            plant_s += clock() - t1
+            suite_s += t1 - t0
+            steps += 1
+        suite_sps.append(steps / suite_s)
+        plant_sps.append(steps / plant_s)
+    sim.close()
+
+    sps, plant = float(np.median(suite_sps)), float(np.median(plant_sps))
+    ratios = [a / b for a, b in zip(suite_sps, plant_sps, strict=True)]
+    ratio = float(np.median(ratios))
+    dt = task.scenario.dt
+    figures = {
+        "task": args.task, "episodes": args.episodes, "steps_per_episode": steps,
+        "control_timestep_s": dt, "physics_steps_per_control_step":
+            int(round(dt / env.physics.timestep())),
+        "suite_steps_per_s": sps, "suite_steps_per_s_all": suite_sps,
+        "plant_steps_per_s": plant, "plant_steps_per_s_all": plant_sps,
+        "suite_ms_per_step": 1e3 / sps, "overhead_ms_per_step": 1e3 / sps - 1e3 / plant,
+        "real_time_factor": sps * dt,
+        "suite_over_plant": ratio, "suite_over_plant_all": ratios,
+    }
+    print(f"Suite diffdrive/{args.task}, random actions, {args.episodes} episodes of "
+          f"{steps} steps: median {sps:.0f} control steps/s ({1e3 / sps:.2f} ms a step, "
+          f"{sps * dt:.0f}x real time)")
+    print(f"Bare MuJoCo plant, same controls and noise, timed step by step alongside: median "
+          f"{plant:.0f} steps/s; suite/plant {ratio:.3f} (median of the episodes); overhead "
+          f"{1e3 / sps - 1e3 / plant:.3f} ms a step (observation, reward, dm_env)")
+    if args.json:
+        write_json_atomic(args.json, figures)
+    return 0

@@ -1,0 +1,1 @@
+"""What a run leaves for people: offscreen video rendering and plots."""

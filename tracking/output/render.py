@@ -1,0 +1,355 @@
+"""Offscreen videos of runs: the scenario's MuJoCo world rendered with ``mujoco.Renderer``
+(EGL by default, or OSMesa; see :mod:`tracking.plants._mujoco`) and written as H.264 MP4.
+
+Each frame shows the robot, the walls and obstacles, the reference path (blue), the
+robot's trail (orange), the controller's predicted path when it has one (green), the
+current reference point (a sphere coloured from green to red with the position error), and
+a text cue with the time and the error. Frames are taken every ``speed / fps`` seconds of
+simulated time, so a video lasts ``duration / speed`` seconds.
+
+* ``--sim mujoco``: frames come from the physics itself, taken inside the simulator's
+  physics loop (:meth:`MujocoSimulator.add_frame_hook`): the real motion between control
+  steps, noise jumps included.
+* any other simulator: the recorded poses are replayed into the same world, interpolated
+  between control steps, so every run can be filmed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from tracking.core.errors import OptionError
+from tracking.core.files import publish, temp_beside
+from tracking.plants._mujoco import GLError, gl_help, mujoco
+from tracking.plants.world import BASE_JOINT, build_model, yaw_quat
+from tracking.problem.dynamics import wrap_angle
+from tracking.problem.scenario import Scenario
+
+CAMERAS = ("top", "overview", "follow")
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """``--set video.KEY=VALUE`` options."""
+
+    camera: Literal["top", "overview", "follow"] = "top"
+    width: int = 640  # [pixels], even
+    height: int = 480  # [pixels], even
+    fps: float = 30.0  # frames per second of video
+    speed: float = 4.0  # seconds of simulated time per second of video
+    trail: bool = True  # draw the robot's trail and the reference path
+    shadows: bool = False  # shadows and reflections: prettier, ~4x slower on a CPU
+    quality: int = 7  # H.264 quality, 0 (worst) to 10 (best)
+    msaa: int = 0  # multisample anti-aliasing samples (0, 2, 4, 8): smoother, ~2x slower at 4
+
+    def __post_init__(self):
+        if self.camera not in CAMERAS:
+            raise OptionError("camera", f"must be one of {', '.join(CAMERAS)}, got {self.camera!r}")
+        for key in ("width", "height"):
+            v = getattr(self, key)
+            if not 16 <= v <= 4096 or v % 2:
+                raise OptionError(key, f"must be an even number of pixels in [16, 4096], got {v}")
+        if not 1.0 <= self.fps <= 240.0:
+            raise OptionError("fps", f"must be in [1, 240], got {self.fps}")
+        if not self.speed > 0.0:
+            raise OptionError("speed", f"must be > 0, got {self.speed}")
+        if self.msaa not in (0, 2, 4, 8):
+            raise OptionError("msaa", f"must be 0, 2, 4 or 8, got {self.msaa}")
+        if not 0 <= self.quality <= 10:
+            raise OptionError("quality", f"must be in 0..10, got {self.quality}")
+
+    @property
+    def frame_period(self) -> float:
+        """Simulated seconds between two frames."""
+        return self.speed / self.fps
+
+    def frame_count(self, duration: float) -> int:
+        """Frames of a video of ``duration`` simulated seconds (t = 0 included)."""
+        return int(math.floor(duration / self.frame_period + 1e-9)) + 1
+
+
+_BLUE = np.array([0.15, 0.35, 0.95, 1.0], dtype=np.float32)
+_ORANGE = np.array([1.0, 0.5, 0.0, 1.0], dtype=np.float32)
+_GREEN = np.array([0.1, 0.75, 0.25, 1.0], dtype=np.float32)
+_WHITE = np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32)
+_LINE_Z = 0.004  # lines drawn just above the floor [m]
+_MAX_SEGMENTS = 1000  # per polyline, to bound the scene size and the time per frame
+_TRAIL_STEP = 0.02  # [m] between two trail points
+
+
+def _font_scale(width: int) -> mujoco.mjtFontScale:
+    """Text sized to the frame, so the text cue fits across it."""
+    if width <= 400:
+        return mujoco.mjtFontScale.mjFONTSCALE_50
+    if width <= 960:
+        return mujoco.mjtFontScale.mjFONTSCALE_100
+    return mujoco.mjtFontScale.mjFONTSCALE_150
+
+
+def _error_colour(error: float) -> np.ndarray:
+    """Green at 0 m, yellow at 0.25 m, red from 0.5 m of position error."""
+    s = min(max(error / 0.5, 0.0), 1.0)
+    return np.array([min(1.0, 2 * s), min(1.0, 2 * (1 - s)), 0.1, 0.9], dtype=np.float32)
+
+
+class VideoRecorder:
+    """Renders frames of ``model`` (the scenario's world) into an MP4 at ``path``.
+
+    Use as a context manager (or call :meth:`close`): the renderer and the encoder are
+    always released. The file appears at ``path`` only on :meth:`finish`; until then it is
+    written to a temporary file beside it, which :meth:`close` removes."""
+
+    def __init__(self, path: str | Path, scenario: Scenario, options: VideoOptions | None = None,
+                 model: mujoco.MjModel | None = None):
+        self.path = Path(path)
+        self.scenario = scenario
+        self.options = options or VideoOptions()
+        self.model = model if model is not None else build_model(scenario)
+        self.frames = 0
+        self.renderer: Any = None
+        self._writer: Any = None
+        self._tmp: Path | None = None
+        self._trail: list[np.ndarray] = []
+        self._plan: np.ndarray | None = None
+        ref = scenario.reference.at(np.linspace(0.0, scenario.steps * scenario.dt,
+                                                min(2 * scenario.steps + 1, _MAX_SEGMENTS)))
+        self._ref_path = np.column_stack([ref[:, :2], np.full(len(ref), _LINE_Z)])
+        opt = self.options
+        vis = self.model.vis.global_
+        vis.offwidth = max(int(vis.offwidth), opt.width)
+        vis.offheight = max(int(vis.offheight), opt.height)
+        self.model.vis.quality.offsamples = opt.msaa
+        try:
+            self.renderer = mujoco.Renderer(self.model, height=opt.height, width=opt.width,
+                                            font_scale=_font_scale(opt.width))
+        except Exception as exc:  # EGL/OSMesa failures surface as many exception types
+            raise GLError(gl_help(f"{type(exc).__name__}: {exc}")) from None
+        flags = self.renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = opt.shadows
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = opt.shadows
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = self.model.camera(opt.camera).id
+
+    # ------------------------------------------------------------------ frames
+
+    def open(self) -> None:
+        """Start the encoder (called by the first frame)."""
+        import imageio.v2 as imageio
+
+        self._tmp = temp_beside(self.path, ".mp4")
+        self._writer = imageio.get_writer(
+            str(self._tmp), format="FFMPEG", mode="I", fps=self.options.fps, codec="libx264",
+            quality=self.options.quality, pixelformat="yuv420p", macro_block_size=2,
+            ffmpeg_log_level="error",
+        )
+
+    def frame(self, data: mujoco.MjData, t: float) -> np.ndarray:
+        """Render ``data`` (its kinematics up to date) as the frame at time ``t`` [s],
+        append it to the video and return it."""
+        if self._writer is None:
+            self.open()
+        pose = self._pose(data)
+        if not self._trail or np.hypot(*(pose[:2] - self._trail[-1][:2])) > _TRAIL_STEP:
+            self._trail.append(np.array([pose[0], pose[1], _LINE_Z]))
+        ref = self.scenario.reference.at(np.array([t]))[0]
+        error = float(np.hypot(pose[0] - ref[0], pose[1] - ref[1]))
+        heading = float(abs(wrap_angle(pose[2] - ref[2])))
+
+        self.renderer.update_scene(data, camera=self._camera)
+        scene = self.renderer.scene
+        if self.options.trail:
+            self._polyline(scene, self._ref_path, _BLUE, 2.0)
+            self._polyline(scene, np.array(self._trail + [[pose[0], pose[1], _LINE_Z]]),
+                           _ORANGE, 3.0)
+        if self._plan is not None and len(self._plan) > 1:
+            plan = np.column_stack([self._plan[:, :2], np.full(len(self._plan), _LINE_Z)])
+            self._polyline(scene, plan, _GREEN, 2.0)
+        self._add(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.07, 0.07, 0.07],
+                  [ref[0], ref[1], 0.05], _error_colour(error))
+        # A heading arrow over the robot: the chassis is small in a top view of the arena.
+        arrow = self._add(scene, mujoco.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], _ORANGE)
+        if arrow is not None:
+            tip = pose[:2] + 0.25 * np.array([math.cos(pose[2]), math.sin(pose[2])])
+            mujoco.mjv_connector(arrow, mujoco.mjtGeom.mjGEOM_ARROW, 0.015,
+                                 np.array([pose[0], pose[1], 0.12]), np.array([*tip, 0.12]))
+        label = self._add(scene, mujoco.mjtGeom.mjGEOM_LABEL, [0.1, 0.1, 0.1],
+                          self._label_position(data, pose), _WHITE)
+        if label is not None:
+            label.label = self.label_text(t, error, heading)
+        pixels = self.renderer.render()
+        self._writer.append_data(pixels)
+        self.frames += 1
+        return pixels
+
+    @staticmethod
+    def label_text(t: float, error: float, heading: float) -> str:
+        """The text cue of a frame."""
+        return f"t {t:.1f} s  |p-r| {error:.2f} m  |th-a| {heading:.2f} rad"
+
+    def _label_position(self, data: mujoco.MjData, pose: np.ndarray) -> list[float]:
+        """Top-left inside the arena for the fixed cameras; for `follow`, which moves
+        with the robot, a point 1 m in front of the camera that projects near the frame's
+        top-left corner, so the text (drawn rightwards from it) stays in the frame."""
+        if self.options.camera == "follow":
+            cam = self._camera.fixedcamid
+            pos, rot = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
+            half_h = math.tan(math.radians(self.model.cam_fovy[cam]) / 2.0)
+            half_w = half_h * self.options.width / self.options.height
+            # camera frame: x right, y up, looking along -z
+            point = pos - rot[:, 2] + rot[:, 0] * (-0.95 * half_w) + rot[:, 1] * (0.8 * half_h)
+            return [float(v) for v in point]
+        xmin, xmax, ymin, ymax = self.scenario.arena.bounds
+        return [xmin + 0.05 * (xmax - xmin), ymax - 0.05 * (ymax - ymin), 0.3]
+
+    def set_plan(self, plan: np.ndarray | None) -> None:
+        """The controller's predicted positions (N, 2) to draw, or None."""
+        self._plan = None if plan is None else np.asarray(plan, dtype=float)
+
+    def _pose(self, data: mujoco.MjData) -> np.ndarray:
+        from tracking.plants.mujoco_plant import chassis_pose
+
+        return chassis_pose(data, int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id]))
+
+    @staticmethod
+    def _add(scene: mujoco.MjvScene, kind, size, pos, rgba) -> mujoco.MjvGeom | None:
+        if scene.ngeom >= scene.maxgeom:
+            return None
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, kind, np.asarray(size, float), np.asarray(pos, float),
+                            np.eye(3).ravel(), rgba)
+        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
+        scene.ngeom += 1
+        return geom
+
+    @staticmethod
+    def _polyline(scene: mujoco.MjvScene, points: np.ndarray, rgba: np.ndarray,
+                  width_px: float) -> None:
+        if len(points) < 2:
+            return
+        stride = max(1, int(math.ceil((len(points) - 1) / _MAX_SEGMENTS)))
+        pts = points[::stride]
+        if not np.array_equal(pts[-1], points[-1]):
+            pts = np.vstack([pts, points[-1]])
+        zero3, eye = np.zeros(3), np.eye(3).ravel()
+        line = mujoco.mjtGeom.mjGEOM_LINE
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            if scene.ngeom >= scene.maxgeom:
+                return
+            geom = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(geom, line, zero3, zero3, eye, rgba)
+            mujoco.mjv_connector(geom, line, width_px, a, b)
+            geom.category = mujoco.mjtCatBit.mjCAT_DECOR
+            scene.ngeom += 1
+
+    # ------------------------------------------------------------------ lifetime
+
+    def finish(self) -> Path:
+        """Close the encoder and move the video to ``path``."""
+        if self._writer is None:
+            raise RuntimeError("no frame was rendered")
+        self._writer.close()
+        self._writer = None
+        publish(self._tmp, self.path)
+        self._tmp = None
+        return self.path
+
+    def close(self) -> None:
+        """Release the encoder and the renderer; remove an unfinished video."""
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            finally:
+                self._writer = None
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+            self._tmp = None
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    def __enter__(self) -> VideoRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class PoseReplay:
+    """Films a simulator without MuJoCo physics: after each control step, the frames due
+    in (t_k, t_{k+1}] are rendered with the robot's pose interpolated between the states
+    of steps k and k+1 (straight line, heading along the shorter arc)."""
+
+    def __init__(self, recorder: VideoRecorder):
+        self.recorder = recorder
+        self.model = recorder.model
+        self.data = mujoco.MjData(self.model)
+        self._adr = int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id])
+        self._z = float(self.model.qpos0[self._adr + 2])
+        self._previous: np.ndarray | None = None
+        self._next_frame = 0
+
+    def _show(self, pose: np.ndarray, t: float) -> None:
+        q = self.data.qpos
+        q[self._adr:self._adr + 3] = (pose[0], pose[1], self._z)
+        q[self._adr + 3:self._adr + 7] = yaw_quat(pose[2])
+        self.data.time = t
+        # Positions of bodies and geoms, then the centres of mass the tracking camera
+        # follows, then cameras and lights: without the last two the frame is lit from
+        # nowhere and the follow camera stays where the run started.
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
+        self.recorder.frame(self.data, t)
+
+    def __call__(self, k: int, state: np.ndarray, sim: Any, controller: Any) -> None:
+        dt = sim.scenario.dt
+        period = self.recorder.options.frame_period
+        if self._previous is None or k == 0:
+            start = np.array(sim.scenario.robot.start, dtype=float)
+            self._previous, self._next_frame = start, 0
+        self.recorder.set_plan(controller.plan())
+        t0, t1 = k * dt, (k + 1) * dt
+        a, b = self._previous, np.asarray(state, dtype=float)
+        turn = float(wrap_angle(b[2] - a[2]))
+        while self._next_frame * period <= t1 + 1e-9:
+            t = self._next_frame * period
+            s = min(max((t - t0) / dt, 0.0), 1.0)
+            self._show(np.array([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]),
+                                 a[2] + s * turn]), t)
+            self._next_frame += 1
+        self._previous = b
+
+
+def attach_video(recorder: VideoRecorder, simulator: Any) -> list:
+    """Connect ``recorder`` to ``simulator`` and return the observers for ``run(...)``.
+
+    A simulator with ``add_frame_hook`` (MuJoCo) is filmed from its own physics (and the
+    recorder must have been built on ``simulator.model``); any other is replayed."""
+    if hasattr(simulator, "add_frame_hook"):
+        period = recorder.options.frame_period
+        simulator.add_frame_hook(period, lambda sim: recorder.frame(sim.data, sim.data.time))
+
+        def keep_plan(k, state, sim, controller) -> None:
+            recorder.set_plan(controller.plan())
+
+        return [keep_plan]
+    return [PoseReplay(recorder)]
+
+
+def open_video(path: str | Path, scenario: Scenario, simulator: Any,
+               options: VideoOptions | None = None) -> tuple[VideoRecorder, list]:
+    """A recorder for ``simulator`` (on its own model when it has one) and its observers."""
+    model = getattr(simulator, "model", None)
+    recorder = VideoRecorder(path, scenario, options, model=model)
+    try:
+        observers = attach_video(recorder, simulator)
+    except BaseException:
+        recorder.close()
+        raise
+    return recorder, observers
