@@ -1,7 +1,8 @@
 """The suite's tasks as Gymnasium environments.
 
 ``import tracking.interfaces.gym`` registers one environment per task of
-:mod:`tracking.interfaces.suite` (ids in ``ENV_IDS``, e.g. ``tracking/diffdrive-lissajous_noisy-v0``)::
+:mod:`tracking.interfaces.suite` (ids in ``ENV_IDS``, e.g.
+``tracking/diffdrive-lissajous_noisy-v0``)::
 
     import gymnasium as gym
     import tracking.interfaces.gym

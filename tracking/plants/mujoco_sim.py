@@ -63,7 +63,8 @@ class MujocoSimulator(Simulator):
     @classmethod
     def plant_scenario(cls, scenario: Scenario) -> Scenario:
         """The scenario as this plant realises it
-        (:func:`tracking.plants.mujoco_plant.plant_scenario`: ``robot.radius`` at least the footprint radius)."""
+        (:func:`tracking.plants.mujoco_plant.plant_scenario`: ``robot.radius`` at least the
+        footprint radius)."""
         return plant_scenario(scenario)
 
     @property

@@ -89,7 +89,8 @@ class PlantModel(ABC):
 
 class EulerModel(PlantModel):
     """The report's step, x + dt·[cos θ·v, sin θ·v, ω]
-    (:func:`tracking.problem.dynamics.unicycle_step`): exactly the kinematic plant. Its path is the straight segment the step jumps along."""
+    (:func:`tracking.problem.dynamics.unicycle_step`): exactly the kinematic plant. Its path is
+    the straight segment the step jumps along."""
 
     name = "euler"
 

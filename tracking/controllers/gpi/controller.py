@@ -19,7 +19,8 @@ the plant's model enters.
 
 When the error is off the grid for every control (lost), it recovers with the obstacle-aware
 law of :func:`tracking.controllers.safety.recovery_control` (a short look-ahead over a
-control grid on the plant's model, scored by the distance to the reference and the swept path's clearance) and
+control grid on the plant's model, scored by the distance to the reference and the swept path's
+clearance) and
 counts a recovery (``counters()["recoveries"]``), not a solver failure.
 
 An episode may run past ``scenario.steps`` (a longer ``time_limit`` in the dm_control

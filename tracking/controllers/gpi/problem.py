@@ -2,7 +2,8 @@
 
 Everything is derived from the shared model (:func:`tracking.problem.dynamics.error_step`,
 :func:`tracking.problem.dynamics.terminal_cost`,
-:func:`tracking.problem.dynamics.control_cost`) and the scenario. Two facts of the error dynamics make an exact Gaussian transition affordable:
+:func:`tracking.problem.dynamics.control_cost`) and the scenario. Two facts of the error
+dynamics make an exact Gaussian transition affordable:
 
 * the next position error is the current one plus a shift that depends only on (t, eθ,
   v), and the next heading error the current one plus a shift that depends only on
