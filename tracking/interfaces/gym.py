@@ -17,7 +17,8 @@ suite's (:mod:`tracking.interfaces.suite.diffdrive` documents them). Why not shi
 ``RandomState``, not the plant's noise stream, so a noisy task does not repeat after
 ``reset(seed)``; and it turns the suite's unbounded observation specs into infinite Box
 bounds. Here ``reset(seed=s)`` reseeds everything
-(:meth:`tracking.interfaces.suite.diffdrive.Track.reseed`: the random start and the noise), and every observation has finite bounds from the arena
+(:meth:`tracking.interfaces.suite.diffdrive.Track.reseed`: the random start and the noise), and
+every observation has finite bounds from the arena
 and the reference. Gymnasium's ``check_env`` passes on every id without a warning.
 
 Spaces: actions a Box of shape (2,), the task's (``*_normalised``: [-1, 1]², else the
