@@ -98,9 +98,43 @@ def test_the_filter_wraps_cec_and_gpi_and_keeps_their_names(name):
     assert isinstance(ctrl, SafetyFilter) and ctrl.name == name
     result = run(sc, make_simulator("kinematic", sc, noise=True), ctrl, seed=0)
     assert result.controller == name
-    assert result.counters["interventions"] >= 0
+    assert result.counters["interventions"] == ctrl.interventions
+    assert result.controller_info["safety"]["interventions"] == ctrl.interventions
     assert result.solver_failures == ctrl.inner.solver_failures
-    assert "safety" in result.controller_info
+
+
+GPI_SMALL = {"n_xy": 5, "xy_half_width": 1.0, "xy_center_spacing": 0.3, "n_theta": 6,
+             "theta_center_spacing": 0.8, "n_v": 2, "n_w": 3, "cache": False}
+
+
+@pytest.mark.parametrize("name", ["cec", "gpi"])
+def test_the_filters_intervention_reaches_the_wrapped_controller(name):
+    """The loop owns the applied command: when the filter replaces the nominal control, the
+    wrapped controller's next step starts from the command the plant received (its
+    ``u_prev``), not from the one it proposed. A filter margin wider than the controller's
+    own makes it intervene on the default scenario."""
+    sc = load_scenario("lissajous", {"time.duration": 40.0})
+    ctrl = make_controller(name, GPI_SMALL if name == "gpi" else None,
+                           {"filter": True, "margin": 0.45})
+    seen = []  # (previous command the inner controller starts from, its nominal control)
+    inner_act = ctrl.inner.act
+
+    def act(k, state):
+        prev = ctrl.inner.u_prev.copy()
+        u = inner_act(k, state)
+        seen.append((prev, np.asarray(u, dtype=float).copy()))
+        return u
+
+    ctrl.inner.act = act
+    result = run(sc, make_simulator("kinematic", sc, noise=True), ctrl, seed=0)
+    assert result.counters["interventions"] > 0
+    starts = np.array([s[0] for s in seen])
+    nominal = np.array([s[1] for s in seen])
+    np.testing.assert_array_equal(starts[1:], result.controls[:-1])
+    replaced = np.flatnonzero(np.any(nominal[:-1] != result.controls[:-1], axis=1))
+    assert len(replaced) == result.counters["interventions"] - (
+        np.any(nominal[-1] != result.controls[-1]))
+    assert np.any(starts[replaced + 1] != nominal[replaced])
 
 
 def test_the_filter_works_through_the_suite_adapter():

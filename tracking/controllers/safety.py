@@ -282,7 +282,6 @@ class SafetyFilter(Controller):
             0.0 if self.inner.avoids_obstacles else BLIND_MARGIN)
         self.check = ClearanceCheck(scenario, self.model,
                                     dataclasses.replace(self.options, margin=self.margin))
-        self.u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
         self.interventions = 0
         span = scenario.robot.u_max - scenario.robot.u_min
         self._scale = 1.0 / span
@@ -298,9 +297,13 @@ class SafetyFilter(Controller):
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         nominal = np.asarray(self.inner.act(k, state), dtype=float)
-        u = self.filter(np.asarray(state, dtype=float), nominal)
-        self.u_prev = u
-        return u
+        return self.filter(np.asarray(state, dtype=float), nominal)
+
+    def applied(self, u: np.ndarray) -> None:
+        """The command the plant received (the filter's, when it intervened) becomes the
+        previous command of the filter and of the wrapped controller alike."""
+        super().applied(u)
+        self.inner.applied(u)
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> np.ndarray:
         """The nominal control if admissible, else the nearest admissible one (or the best

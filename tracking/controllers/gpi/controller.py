@@ -91,7 +91,6 @@ class GPIController(Controller):
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None
         self.recoveries = 0
-        self._u_prev = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
         self._recovery = ClearanceCheck(scenario, self.model, SafetyOptions())
         self._recovery_U = self._recovery.grid()
 
@@ -120,7 +119,7 @@ class GPIController(Controller):
         return error_state(state, ref)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        self._last = (k, np.array(state, dtype=float), self._u_prev.copy())
+        self._last = (k, np.array(state, dtype=float), self.u_prev.copy())
         return self._decide(k, state)
 
     def _decide(self, k: int, state: np.ndarray) -> np.ndarray:
@@ -137,15 +136,16 @@ class GPIController(Controller):
         if self._last is None:
             return None
         k, x, u_prev = self._last
-        kept = self.solver_failures, self.recoveries, self._u_prev
-        self._u_prev = u_prev
+        kept = self.solver_failures, self.recoveries, self.u_prev
+        self.u_prev = u_prev
         points = [x[:2].copy()]
         for j in range(PLAN_STEPS):
-            prev = self._u_prev
-            x = self.model.step(x, self._decide(k + j, x), prev, self.scenario.dt)
+            u = self._decide(k + j, x)
+            x = self.model.step(x, u, self.u_prev, self.scenario.dt)
+            self.u_prev = u  # as the loop would tell it, noise-free and unfiltered
             x[2] = wrap_angle(x[2])
             points.append(x[:2].copy())
-        self.solver_failures, self.recoveries, self._u_prev = kept
+        self.solver_failures, self.recoveries, self.u_prev = kept
         return np.array(points)
 
     def _lookahead(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
@@ -187,7 +187,7 @@ class GPIController(Controller):
         bx, by, bth = self.bands
         nb = self.effective.noise_band
         pose = np.asarray(e, float) + ref
-        d = self.model.step(pose, U, self._u_prev, self.scenario.dt) - ref_next  # (P, 3)
+        d = self.model.step(pose, U, self.u_prev, self.scenario.dt) - ref_next  # (P, 3)
         sx, wx, ox = hat_gauss_band(g.x, d[:, 0], self.sigma[0], bx, nb)
         sy, wy, oy = hat_gauss_band(g.y, d[:, 1], self.sigma[1], by, nb)
         ith, wth = hat_gauss_periodic(g.theta, d[:, 2], self.sigma[2], bth, nb)
@@ -201,10 +201,10 @@ class GPIController(Controller):
         J = control_cost(U, self.scenario.cost.R_matrix) + self.scenario.cost.gamma * EV
         return self._applied(U[int(np.argmin(J))])
 
-    def _applied(self, u: np.ndarray) -> np.ndarray:
-        """The control returned, remembered as the previous command of the next step."""
-        self._u_prev = np.array(u, dtype=float)
-        return self._u_prev.copy()
+    @staticmethod
+    def _applied(u: np.ndarray) -> np.ndarray:
+        """The control returned (a copy; the loop tells the controller what was applied)."""
+        return np.array(u, dtype=float)
 
     def _stored(self, t: int, e: np.ndarray, k: int, state: np.ndarray) -> np.ndarray:
         g = self.data.grid
@@ -221,7 +221,7 @@ class GPIController(Controller):
         self.recoveries += 1
         refs = np.array([self._ref(k + j) for j in range(1, RECOVERY_STEPS + 1)])
         return self._applied(recovery_control(self._recovery, np.asarray(state, dtype=float),
-                                              self._u_prev, refs, self._recovery_U))
+                                              self.u_prev, refs, self._recovery_U))
 
     def counters(self) -> dict[str, int]:
         return {"recoveries": self.recoveries}
