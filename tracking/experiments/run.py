@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from tracking.controllers.base import Controller
 from tracking.plants.base import Simulator
@@ -99,6 +100,24 @@ def check_control(controller: Controller, k: int, u: np.ndarray, u_min: np.ndarr
                            f"not a finite control within [{u_min}, {u_max}]")
 
 
+def check_plant(scenario: Scenario, simulator: Simulator) -> None:
+    """Refuse a simulator built for another scenario than the one the run measures."""
+    if simulator.scenario is not scenario and simulator.scenario != scenario:
+        plant = simulator.scenario
+        why = ("robot.radius differs: build both on tracking.plants.plant_scenario()"
+               if dataclasses.replace(scenario, robot=plant.robot) == plant else
+               f"it was built for scenario {plant.name!r}")
+        raise ValueError(f"run(): the {simulator.name} simulator does not run scenario "
+                         f"{scenario.name!r}: {why}")
+
+
+def _steps(K: int, progress: bool, label: str) -> Iterable[int]:
+    """The step indices, behind a progress bar when asked."""
+    if not progress:
+        return range(K)
+    return tqdm(range(K), desc=label, unit="step", leave=False)
+
+
 def run(
     scenario: Scenario,
     simulator: Simulator,
@@ -116,13 +135,7 @@ def run(
     ``tracking.plants.plant_scenario(name, scenario)`` (the MuJoCo plant's chassis footprint as
     ``robot.radius``). ``seed`` goes to ``simulator.reset`` (None: a simulator that
     continues its streams, as an environment does)."""
-    if simulator.scenario is not scenario and simulator.scenario != scenario:
-        plant = simulator.scenario
-        why = ("robot.radius differs: build both on tracking.plants.plant_scenario()"
-               if dataclasses.replace(scenario, robot=plant.robot) == plant else
-               f"it was built for scenario {plant.name!r}")
-        raise ValueError(f"run(): the {simulator.name} simulator does not run scenario "
-                         f"{scenario.name!r}: {why}")
+    check_plant(scenario, simulator)
     K = scenario.steps
     refs = scenario.reference.sample(np.arange(K + 1))
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
@@ -136,12 +149,7 @@ def run(
     controller.reset(scenario, simulator.prediction_model())
     state = simulator.reset(seed)
     states[0] = state
-    steps: Any = range(K)
-    if progress:
-        from tqdm import tqdm
-
-        steps = tqdm(steps, desc=f"{controller.name}/{simulator.name}", unit="step", leave=False)
-    for k in steps:
+    for k in _steps(K, progress, f"{controller.name}/{simulator.name}"):
         t0 = time.perf_counter()
         u = np.asarray(controller.act(k, state.copy()), dtype=float)
         times[k] = time.perf_counter() - t0

@@ -10,6 +10,7 @@ from tracking.controllers import CONTROLLERS, make_controller
 from tracking.controllers.gpi.policy_file import PolicyMismatch
 from tracking.core.errors import UserError
 from tracking.core.files import STDOUT, check_outputs, write_json_atomic
+from tracking.core.options import build_options
 from tracking.experiments.arguments import (
     add_problem_arguments,
     check_option_sets,
@@ -17,7 +18,9 @@ from tracking.experiments.arguments import (
     seed,
     warn_unused,
 )
+from tracking.experiments.run import run
 from tracking.interfaces.cli import show_progress
+from tracking.output.plot import plot_run
 from tracking.plants import SIMULATORS, make_simulator, plant_scenario
 from tracking.problem.scenario import builtin_names, load_scenario, scenario_warnings
 
@@ -58,51 +61,57 @@ def register(sub) -> None:
     register_generate(s)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from tracking.experiments.run import run
-
+def check_output_names(args: argparse.Namespace) -> None:
+    """The output files may be written (``--force`` or new) and have usable suffixes."""
     check_outputs({"--json": args.json, "--plot": args.plot, "--video": args.video}, args.force)
     if args.video and not args.video.lower().endswith(".mp4"):
         raise UserError(f"--video {args.video}: use a .mp4 file name")
     if args.plot and not args.plot.lower().endswith((".png", ".pdf", ".svg")):
         raise UserError(f"--plot {args.plot}: use a .png, .pdf or .svg file name")
-    scenario_sets, option_sets = parse_sets(args.set)
-    check_option_sets(option_sets)
-    warn_unused("run", option_sets, {args.controller, args.sim, "safety"}
-                | ({"video"} if args.video else set()),
-                f"--controller {args.controller} --sim {args.sim}"
-                + ("" if args.video else ", no --video"))
-    video_options = None
-    if args.video:
-        from tracking.core.options import build_options
-        from tracking.output.render import VideoOptions
 
-        video_options = build_options(VideoOptions, "video", option_sets.get("video"))
+
+def video_options(args: argparse.Namespace, option_sets: dict):
+    """The ``--set video.KEY`` options, checked, when a video is asked for (the renderer is
+    imported only then: it chooses the OpenGL backend, which a run without video needs not)."""
+    if not args.video:
+        return None
+    from tracking.output.render import VideoOptions
+
+    return build_options(VideoOptions, "video", option_sets.get("video"))
+
+
+def problem(args: argparse.Namespace, scenario_sets: dict, command: str = "run"):
+    """The scenario as the plant ``--sim`` realises it, and its warnings (printed)."""
     scenario = load_scenario(args.scenario, scenario_sets)
     warnings = scenario_warnings(scenario)
     for line in warnings:
-        print(f"tracking run: warning: {scenario.source}: {line}", file=sys.stderr)
-    scenario = plant_scenario(args.sim, scenario)
-    if args.policy is not None:
-        if args.controller != "gpi":
-            raise UserError("--policy: only for --controller gpi")
-        if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
-            raise UserError("--policy and --set gpi.policy name different files: give one")
-        option_sets.setdefault("gpi", {})["policy"] = args.policy
-    controller = make_controller(args.controller, option_sets.get(args.controller),
-                                 option_sets.get("safety"))
-    simulator = make_simulator(args.sim, scenario, noise=args.noise,
-                               options=option_sets.get(args.sim))
+        print(f"tracking {command}: warning: {scenario.source}: {line}", file=sys.stderr)
+    return plant_scenario(args.sim, scenario), warnings
+
+
+def _policy_option(args: argparse.Namespace, option_sets: dict) -> None:
+    """``--policy FILE`` as ``--set gpi.policy=FILE``, for GPI only."""
+    if args.policy is None:
+        return
+    if args.controller != "gpi":
+        raise UserError("--policy: only for --controller gpi")
+    if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
+        raise UserError("--policy and --set gpi.policy name different files: give one")
+    option_sets.setdefault("gpi", {})["policy"] = args.policy
+
+
+def simulate(args: argparse.Namespace, scenario, controller, simulator,
+             video, progress: bool):
+    """One run, filmed to ``args.video`` when asked; the simulator is closed after it."""
     recorder, observers = None, []
     try:
-        if args.video:
+        if video is not None:
             from tracking.output.render import open_video
 
-            recorder, observers = open_video(args.video, scenario, simulator, video_options)
+            recorder, observers = open_video(args.video, scenario, simulator, video)
         try:
             result = run(scenario, simulator, controller, seed=args.seed,
-                         observers=observers, record_plans=False,
-                         progress=show_progress(args))
+                         observers=observers, record_plans=False, progress=progress)
         except PolicyMismatch as exc:
             raise UserError(f"{exc}; solve it for this run with `{solve_command(args)}`") \
                 from None
@@ -112,6 +121,25 @@ def cmd_run(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
         simulator.close()
+    return result
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    check_output_names(args)
+    scenario_sets, option_sets = parse_sets(args.set)
+    check_option_sets(option_sets)
+    warn_unused("run", option_sets, {args.controller, args.sim, "safety"}
+                | ({"video"} if args.video else set()),
+                f"--controller {args.controller} --sim {args.sim}"
+                + ("" if args.video else ", no --video"))
+    video = video_options(args, option_sets)
+    scenario, warnings = problem(args, scenario_sets)
+    _policy_option(args, option_sets)
+    controller = make_controller(args.controller, option_sets.get(args.controller),
+                                 option_sets.get("safety"))
+    simulator = make_simulator(args.sim, scenario, noise=args.noise,
+                               options=option_sets.get(args.sim))
+    result = simulate(args, scenario, controller, simulator, video, show_progress(args))
     if not args.quiet:
         # the summary keeps out of a result file written to stdout
         print(result.summary(), file=sys.stderr if STDOUT in (args.json,) else sys.stdout)
@@ -120,8 +148,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         data["warnings"] = warnings
         write_json_atomic(args.json, data)
     if args.plot:
-        from tracking.output.plot import plot_run
-
         plot_run(result, args.plot)
     return 0
 
