@@ -62,7 +62,9 @@ def settle(scenario, controller, steps: int):
     sim = KinematicSimulator(scenario, noise=False)
     state = sim.reset(0)
     for k in range(steps):
-        state = sim.step(controller.act(k, state))
+        u = controller.act(k, state)
+        state = sim.step(u)
+        controller.applied(u)  # as the run loop does
     return state
 
 
@@ -110,10 +112,10 @@ def test_failed_step_applies_previous_plan_shifted(scenario):
     # A non-finite measurement (a sensor fault) leaves nothing to solve: the step fails.
     controller = CecController()
     settle(scenario, controller, 5)
-    planned_next = controller.problem.split(controller._w)[0][1].copy()
-    calls = len(controller.iterations)
+    planned_next = controller.problem.split(controller.solving.w)[0][1].copy()
+    calls = len(controller.solving.iterations)
     u = controller.act(5, np.array([np.nan, 0.0, 0.0]))
-    assert controller.solver_failures == 1 and len(controller.iterations) == calls
+    assert controller.solver_failures == 1 and len(controller.solving.iterations) == calls
     np.testing.assert_allclose(u, planned_next)
     plan = controller.plan()
     assert plan.shape == (controller.options.horizon + 1, 2) and np.all(np.isfinite(plan))
@@ -123,7 +125,7 @@ def test_failed_sqp_steps_are_rescued_by_ipopt(scenario):
     # One SQP iteration per step makes most SQP solves fail; IPOPT from a cold start
     # then solves each such step, so nothing falls back.
     result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=True)
-    assert controller.rescues > 0
+    assert controller.solving.rescues > 0
     assert result.metrics["solver_failures"] == 0
     assert result.metrics["collisions"] == 0
 
@@ -157,7 +159,7 @@ def test_soft_constraints_stay_feasible_inside_the_margin_and_the_obstacle(scena
         u = controller.act(60, state)
         assert controller.solver_failures == 0
         assert np.all(np.isfinite(u))
-        assert controller.problem.split(controller._w)[2].max() > 0.0  # slack in use
+        assert controller.problem.split(controller.solving.w)[2].max() > 0.0  # slack in use
 
 
 def test_plan_gives_predicted_positions_from_the_current_one(scenario):
@@ -188,7 +190,7 @@ def test_nlp_is_built_once_per_scenario_and_options(scenario):
 def test_warm_start_cuts_solver_iterations(scenario):
     _, warm = run_cec(scenario, noise=False)
     _, cold = run_cec(scenario, noise=False, warm_start=False)
-    assert np.median(warm.iterations) < np.median(cold.iterations)
+    assert np.median(warm.solving.iterations) < np.median(cold.solving.iterations)
 
 
 def test_reference_window_has_unwrapped_headings_like_the_reference(scenario):
@@ -350,7 +352,7 @@ def test_rescue_solver_is_built_in_reset_not_in_a_timed_step():
     sc = load_scenario("lissajous", {"time.duration": 5.0, "robot.start": [1.4, 0.1, 1.6]})
     ctrl = CecController(CecOptions(horizon=7))  # a problem no other test has built
     ctrl.reset(sc)
-    assert ctrl.problem._rescue is not None
+    assert ctrl.solvers._rescue is not None
     assert CecController(CecOptions(horizon=7, rescue=False)).options.rescue is False
 
 
@@ -367,15 +369,15 @@ def test_a_guess_gets_the_least_slacks_that_satisfy_every_constraint():
     e0 = error_state(state, ref[0])
     p = np.concatenate([e0, ref.ravel(), np.zeros(2)])
     U = np.tile([sc.robot.v_range[1], 0.0], (pb.T, 1))
-    w = ctrl._cold(e0, ref, p, U)
-    g = pb._constraints(w, p).full().ravel()
+    w = ctrl.solving.guess(e0, ref, p, ctrl.u_prev, U)
+    g = pb.constraints(w, p)
     assert pb.violation(w, g) < 1e-9
     s = pb.split(w)[2]
     assert s.max() > 0.05  # the guess drives through constraints: slacks are needed
     for i in np.flatnonzero(s > 0):  # and none is larger than it must be
         w2 = w.copy()
         w2[pb.nu + pb.ne + i] -= 1e-6
-        assert pb.violation(w2, pb._constraints(w2, p).full().ravel()) > 0
+        assert pb.violation(w2, pb.constraints(w2, p)) > 0
 
 
 def test_cec_on_mujoco_escapes_beside_the_obstacle_its_circle_runs_through():
@@ -395,25 +397,49 @@ def test_cec_on_mujoco_escapes_beside_the_obstacle_its_circle_runs_through():
     assert r.metrics["tracking_error"] < 100
 
 
-def test_the_chance_tightening_grows_with_the_noise_until_its_last_stage():
-    """z·σ·(√min(t, S) − 1): nothing at stage 1 (the margin covers one step's noise), then
-    growing with σ and with 1 − ε, constant after S."""
+def _nlp_stage_pads(ctrl) -> np.ndarray:
+    """The clearance from the robot's centre that the built NLP asks of each constrained
+    stage, read from its own constraint rows: obstacle 0's row at stage t is
+    ‖p_t − c‖ − (r + pad_t) + s_t, evaluated at a plan with zero slacks."""
+    pb, sc = ctrl.problem, ctrl.scenario
+    ref = ctrl.window(0)
+    e0 = error_state(np.array(sc.robot.start), ref[0])
+    p = np.concatenate([e0, ref.ravel(), ctrl.u_prev])
+    w = ctrl.solving.guess(e0, ref, p, ctrl.u_prev)
+    w[pb.nu + pb.ne:] = 0.0
+    rows = pb.constraints(w, p)[pb.n_dyn:].reshape(-1, pb.n_per_stage)
+    cx, cy, r = sc.arena.obstacles[0]
+    pos = pb.positions(w, ref, e0)[pb.stages]
+    return np.hypot(pos[:, 0] - cx, pos[:, 1] - cy) - r - rows[:, 4]
+
+
+def test_the_nlp_tightens_each_stage_by_the_chance_constraint_until_its_last_stage():
+    """The NLP's own constraint rows: stage t keeps radius + margin + z·σ·(√min(t, S) − 1),
+    nothing extra at stage 1 (the margin covers one step's noise), then growing with σ and
+    with 1 − ε, constant after S; no tightening with ε = 0."""
     sc = load_scenario("lissajous")
-    opts = CecOptions(chance_eps=1e-3, chance_stages=3)
-    ctrl = CecController(opts)
-    ctrl.reset(sc)
-    pb = ctrl.problem
-    tight = [pb.tightening(sc, t) for t in pb.stages]
-    assert tight[0] == 0.0 and tight[1] > 0 and tight[2] > tight[1]
-    assert all(x == tight[2] for x in tight[2:])
     z = 3.090232  # the normal quantile of 1 - 1e-3
-    assert tight[2] == pytest.approx(z * 0.04 * (math.sqrt(3) - 1), rel=1e-5)
+    grow = np.sqrt(np.minimum(np.arange(1, 10), 3)) - 1.0  # stages 1..9 of T = 10
+    base = sc.robot.radius + 0.15
+
+    def pads(scenario, **options):
+        ctrl = CecController(CecOptions(**options))
+        ctrl.reset(scenario)
+        assert ctrl.problem.stages == list(range(1, 10))
+        return _nlp_stage_pads(ctrl)
+
+    tight = pads(sc, chance_eps=1e-3, chance_stages=3)
+    np.testing.assert_allclose(tight, base + z * 0.04 * grow, atol=1e-9)
+    assert tight[2] - tight[0] == pytest.approx(0.0905, abs=1e-4)
     noisier = load_scenario("lissajous", {"noise.sigma": [0.08, 0.08, 0.004]})
-    assert pb.tightening(noisier, 3) == pytest.approx(2 * tight[2])
-    assert CecController(CecOptions(chance_eps=1e-2)).options.chance_eps == 1e-2
-    looser = CecController(CecOptions(chance_eps=1e-2, chance_stages=3))
-    looser.reset(sc)
-    assert 0 < looser.problem.tightening(sc, 3) < tight[2]
+    np.testing.assert_allclose(pads(noisier, chance_eps=1e-3, chance_stages=3),
+                               base + 2 * z * 0.04 * grow, atol=1e-9)
+    looser = pads(sc, chance_eps=1e-2, chance_stages=3) - base
+    assert 0 < looser[2] < tight[2] - base
+    np.testing.assert_allclose(pads(sc, chance_eps=1e-3, chance_stages=5),
+                               base + z * 0.04 * (np.sqrt(np.minimum(np.arange(1, 10), 5))
+                                                  - 1.0), atol=1e-9)
+    np.testing.assert_allclose(pads(sc, chance_eps=0.0), base, atol=1e-9)
 
 
 def test_a_first_step_into_an_obstacle_is_never_applied_while_standing_still_is_safe():
@@ -438,16 +464,107 @@ def test_a_standstill_short_of_the_tightened_margin_counts_as_parked():
     """With the chance tightening a plan that waits beside an obstacle violates its later
     stages' margins; the escape treats a standstill within the largest of them as parked
     (regression scenarios gen-11-003 and 004: 3 runs with a collision in 150 -> 0,
-    measured), unless ``escape_margin`` says otherwise."""
+    measured), unless ``escape_margin`` says otherwise. The band is the NLP's own: its
+    largest stage clearance, read from the constraint rows."""
     sc = load_scenario("lissajous")
     auto = CecController(CecOptions())
     auto.reset(sc)
-    largest = max(auto.problem.tightening(sc, t) for t in auto.problem.stages)
-    assert largest > 0 and auto._parked_extra == pytest.approx(largest)
+    pads = _nlp_stage_pads(auto)
+    assert pads.max() - pads.min() == pytest.approx(0.0905, abs=1e-4)  # z·σ·(√3 − 1)
+    assert auto.recovery.parked_pad == pytest.approx(pads.max(), abs=1e-9)
     fixed = CecController(CecOptions(escape_margin=0.0))
     fixed.reset(sc)
-    assert fixed._parked_extra == 0.0
+    assert fixed.recovery.parked_pad == pytest.approx(sc.robot.radius + 0.15)
     # standing still 0.2 m from C2 (inside margin + tightening, outside the margin alone)
     state = np.array([1.0, 2.0 - 0.5 - 0.2, math.pi / 2])
     w = np.zeros(auto.problem.nw)
-    assert auto._parked(w, state) and not fixed._parked(w, state)
+    assert auto.recovery.parked(w, state) and not fixed.recovery.parked(w, state)
+
+
+def test_the_wall_escape_turns_into_the_arena():
+    """Bug: the "away" headings of the walls were reversed (π for xmin). 5 cm off xmin,
+    facing +x, both "away" guesses turned round and drove to x = -4.35, beyond the wall at
+    -3. Each must end inside the arena, farther from the wall than it started; for every
+    wall."""
+    sc = load_scenario("lissajous", {"arena.obstacles": []})
+    ctrl = CecController()
+    ctrl.reset(sc)
+    xmin, xmax, ymin, ymax = sc.arena.bounds
+    d = sc.robot.radius + 0.05
+    starts = [([xmin + d, 0.0, 0.0], 0), ([xmax - d, 0.0, 0.0], 1),
+              ([0.0, ymin + d, 0.0], 2), ([0.0, ymax - d, math.pi / 2], 3)]
+    for start, wall in starts:
+        state = np.array(start)
+        for U in ctrl.recovery.escape_guesses(state)[:2]:  # the two "away" guesses
+            x = state
+            for u in U:
+                x = ctrl.model.step(x, u, np.zeros(2), sc.dt)
+            clear = sc.arena.clearances(x[:2], sc.robot.radius)
+            assert clear.min() > 0, (start, x)
+            assert clear[wall] > 0.05 + 0.4, (start, x)  # farther from its wall
+
+
+def test_walls_keep_the_swept_path_inside_by_the_margin():
+    """Bug: obstacles were padded for the swept path's bulge past its chord, walls were
+    not. A plan turning along the xmax wall whose stages keep the margin had its arcs
+    0.03 m beyond it with no slack. Now every step's path (the model's, 32 points) keeps
+    the margin from the walls, give or take the slacks of the stages at its ends."""
+    from tracking.plants.prediction import ArcModel
+
+    sc = load_scenario("lissajous")
+    model = ArcModel()
+    ctrl = CecController(CecOptions(path_points=1, chance_eps=0.0))
+    ctrl.reset(sc, model)
+    pb = ctrl.problem
+    assert pb.chord_pad > 0.03
+    xmax = sc.arena.bounds[1]
+    pad = sc.robot.radius + 0.15
+    a = 0.5 * sc.robot.w_range[1] * sc.dt  # half a step's turn: the arc's peak mid-step
+    state = np.array([xmax - pad - 0.01, 0.0, math.pi / 2 - a])  # turning left along xmax
+    U = np.tile([sc.robot.v_range[1], sc.robot.w_range[1]], (pb.T, 1))
+    ref = ctrl.window(0)
+    e0 = error_state(state, ref[0])
+    p = np.concatenate([e0, ref.ravel(), ctrl.u_prev])
+    w = ctrl.solving.guess(e0, ref, p, ctrl.u_prev, U)  # least slacks for the NLP
+    slack = np.concatenate([[0.0], pb.split(w)[2]])  # stage 0: the measured pose
+    assert sc.arena.clearance(state[:2], pad) > 0
+    x, prev = state, ctrl.u_prev
+    for t in pb.stages:
+        path = np.array(model.path(x, U[t - 1], prev, sc.dt, 32))
+        walls = sc.arena.clearances(path[:, :2], pad)[:, len(sc.arena.obstacles):]
+        assert walls.min() >= -max(slack[t - 1], slack[t]) - 1e-9, t
+        x, prev = path[-1], U[t - 1]
+
+
+def test_cec_predicts_from_the_command_the_loop_applied():
+    """The previous command is the loop's (``applied``), not the controller's own last
+    output: when a filter replaced it, the NLP's first predicted step starts from the
+    replaced command. A plant model with an actuator lag makes the difference visible."""
+    from tracking.plants.prediction import PlantModel
+    from tracking.problem.dynamics import unicycle_step
+
+    class Lagged(PlantModel):
+        """The Euler step under the mean of the command and the previous one."""
+
+        name = "lagged"
+        uses_previous_command = True
+
+        def step(self, x, u, u_prev, dt):
+            return unicycle_step(x, 0.5 * (u + u_prev), dt)
+
+        def path(self, x, u, u_prev, dt, n):
+            return [unicycle_step(x, 0.5 * (u + u_prev), dt * (i + 1) / n) for i in range(n)]
+
+    sc = load_scenario("lissajous")
+    ctrl = CecController()
+    ctrl.reset(sc, Lagged())
+    state = np.array(sc.robot.start)
+    u0 = ctrl.act(0, state)
+    other = np.array([0.0, -1.0])  # what a safety filter applied instead
+    assert np.abs(u0 - other).max() > 0.3
+    ctrl.applied(other)
+    state = Lagged().step(state, other, np.zeros(2), sc.dt)
+    u1 = ctrl.act(1, state)
+    plan = ctrl.plan()
+    np.testing.assert_allclose(plan[1], Lagged().step(state, u1, other, sc.dt)[:2], atol=1e-6)
+    assert np.abs(plan[1] - Lagged().step(state, u1, u0, sc.dt)[:2]).max() > 1e-3

@@ -533,3 +533,77 @@ def test_gpi_pushed_off_its_grid_next_to_an_obstacle_recovers_without_a_collisio
         assert r.controller_info["gpi"]["recoveries"] == recoveries
         err = np.hypot(*(r.states[:, :2] - r.refs[:, :2]).T)
         assert err[-20:].max() < SMALL.xy_half_width  # back on the grid, and staying
+
+
+# --------------------------------------------------------------------------- automatic grid
+
+# A 0.5 m circle lapped in 10 steps: the default grid (10 x 31 x 31 x 22) needs about
+# 0.15 GB, so a 0.05 GB limit makes the automatic grid shrink, and the solve stays quick.
+SMALL_LAP = ["--scenario", "circle", "--set", "reference.radius=0.5", "--set",
+             f"reference.speed={2 * math.pi * 0.5 / 5.0}", "--set", "time.duration=5"]
+
+
+def test_a_default_grid_over_the_memory_limit_shrinks_to_fit_and_says_so(cli, tmp_path,
+                                                                           monkeypatch):
+    from tracking.controllers.gpi.policy_file import cache_path
+    from tracking.controllers.gpi.problem import fit_grid, problem_memory
+    from tracking.experiments.arguments import parse_sets
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    out = tmp_path / "r.json"
+    code, _, err = cli("run", *SMALL_LAP, "--controller", "gpi", "--set",
+                       "gpi.max_memory_gb=0.05", "--json", out)
+    assert code == 0, err
+    lines = [line for line in err.splitlines() if "reduced grid" in line]
+    assert len(lines) == 1 and "over gpi.max_memory_gb = 0.05" in lines[0]
+    info = __import__("json").loads(out.read_text())["controller_info"]["gpi"]
+    assert info["grid_reduced"] == lines[0]
+    scenario = load_scenario("circle", parse_sets(SMALL_LAP[3::2])[0])
+    fitted, note = fit_grid(scenario, GPIOptions(max_memory_gb=0.05))
+    grid, need = problem_memory(scenario, fitted)
+    assert note == lines[0] and need <= 0.05e9 < problem_memory(scenario, GPIOptions())[1]
+    assert info["grid"] == grid.describe() and (fitted.n_xy, fitted.n_theta) < (31, 22)
+    # the cache holds it under the reduced grid's key, and a second run reads it from there
+    assert cache_path(scenario, fitted).is_file()
+    assert not cache_path(scenario, GPIOptions()).exists()
+    code, _, err = cli("run", *SMALL_LAP, "--controller", "gpi", "--set",
+                       "gpi.max_memory_gb=0.05", "--json", out, "--force")
+    info = __import__("json").loads(out.read_text())["controller_info"]["gpi"]
+    assert code == 0 and info["policy_source"].startswith("cache ")
+    assert info["grid_reduced"] == lines[0] and info["grid"] == grid.describe()
+
+
+def test_an_explicit_grid_over_the_memory_limit_is_still_refused(cli, tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    for key in ("gpi.n_xy=29", "gpi.noise_band=3.5"):
+        code, _, err = cli("run", *SMALL_LAP, "--controller", "gpi", "--set",
+                           "gpi.max_memory_gb=0.05", "--set", key, "--quiet")
+        assert code == 2 and len(err.strip().splitlines()) == 1
+        assert "over gpi.max_memory_gb = 0.05" in err and "reduced" not in err
+    code, _, err = cli("gpi", "solve", *SMALL_LAP, "--set", "gpi.max_memory_gb=0.05",
+                       "--set", "gpi.n_xy=29", "--out", tmp_path / "p.npz", "--quiet")
+    assert code == 2 and "needs about" in err and not (tmp_path / "p.npz").exists()
+
+
+def test_gpi_solve_shrinks_a_default_grid_over_the_limit(cli, tmp_path):
+    out = tmp_path / "p.npz"
+    code, _, err = cli("gpi", "solve", *SMALL_LAP, "--set", "gpi.max_memory_gb=0.05",
+                       "--out", out, "--quiet")
+    assert code == 0, err
+    data = load_policy(out)
+    assert data.grid.shape[1] < 31 and "reduced grid" in data.info["grid_reduced"]
+    assert data.info["memory_estimate_bytes"] <= 0.05e9
+
+
+def test_the_automatic_grid_follows_its_documented_order():
+    from tracking.controllers.gpi.problem import fit_grid, problem_memory
+
+    sc = load_scenario("lissajous", {"time.dt": 0.25, "noise.sigma": [0.08, 0.08, 0.008],
+                                     "robot.radius": 0.15})
+    assert problem_memory(sc, GPIOptions())[1] > 4e9  # the refused case of issue 18
+    fitted, note = fit_grid(sc, GPIOptions())
+    assert problem_memory(sc, fitted)[1] <= 0.9 * 4e9 and "n_xy=" in note
+    # by turns from (31, 22): n_xy first, never more than one step apart
+    assert (31 - fitted.n_xy) // 2 - (22 - fitted.n_theta) // 2 in (0, 1)
+    assert (fitted.n_v, fitted.n_w) == (6, 11)
+    assert fit_grid(load_scenario("lissajous"), GPIOptions()) == (GPIOptions(), None)

@@ -11,7 +11,7 @@ from tracking.core.options import build_options
 
 CONTROLLERS: dict[str, str] = {
     "baseline": "tracking.controllers.baseline:BaselineController",
-    "cec": "tracking.controllers.cec:CecController",
+    "cec": "tracking.controllers.cec.controller:CecController",
     "gpi": "tracking.controllers.gpi.controller:GPIController",
 }
 

@@ -36,13 +36,15 @@ counts as an intervention.
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from tracking.controllers.base import Controller
+from tracking.controllers.clearance import BLIND_MARGIN, ClearancePolicy
 from tracking.core.errors import OptionError
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import wrap_angle
@@ -53,19 +55,13 @@ ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
-# safety.margin=-1 for a controller blind to obstacles: on the default scenario, seeds
-# 0-19, the baseline with the filter touched in 4 of 20 MuJoCo runs at 0, 1 at 0.05, none
-# at 0.1 (kinematic: 0, 1, 0); CEC, which keeps its own margin, tracked 40 % worse at 0.1.
-BLIND_MARGIN = 0.1
-
-
 @dataclass(frozen=True)
 class SafetyOptions:
     """``--set safety.KEY=VALUE``: the safety filter, and the check GPI's recovery shares."""
 
     filter: bool = False  # wrap the controller in the safety filter
-    # [m] clearance kept beyond the footprint and the noise tube; -1: BLIND_MARGIN for a
-    # controller that does not avoid obstacles itself (the baseline), 0 for one that does
+    # [m] the filter's margin (its meaning: ClearancePolicy, controllers/clearance.py);
+    # -1: by controller, BLIND_MARGIN for one blind to obstacles, 0 for one that is not
     margin: float = -1.0
     noise_z: float = 2.0  # z: the tube grows by z·σ·√s over s periods (σ: the scenario's)
     tube_periods: float = 1.0  # ... up to this many periods (a robot standing still
@@ -79,6 +75,10 @@ class SafetyOptions:
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
     n_v: int = 6  # control grid searched when the nominal control is not admissible
     n_w: int = 11
+    # the filter: "sampled" (this module's barrier check on backup manoeuvres) or "kernel"
+    # (a computed robust viability kernel, tracking.controllers.kernel_filter; docs/safety.md)
+    method: Literal["sampled", "kernel"] = "sampled"
+    k: float = 3.0  # kernel: the disturbance box is ±k·σ plus the model's error bound
 
     def __post_init__(self):
         if not (math.isfinite(self.margin) and (self.margin >= 0 or self.margin == -1)):
@@ -92,6 +92,8 @@ class SafetyOptions:
             raise OptionError("reach_factor", f"must be a number >= 1, got {self.reach_factor}")
         if not (math.isfinite(self.decay) and 0.0 < self.decay <= 1.0):
             raise OptionError("decay", f"must be in (0, 1], got {self.decay}")
+        if not (math.isfinite(self.k) and self.k > 0):
+            raise OptionError("k", f"must be a number > 0, got {self.k}")
         for key, low in (("backup_steps", 0), ("path_samples", 1), ("n_v", 2), ("n_w", 2)):
             if getattr(self, key) < low:
                 raise OptionError(key, f"must be an integer >= {low}, got {getattr(self, key)}")
@@ -278,8 +280,8 @@ class SafetyFilter(Controller):
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
         self.inner.reset(scenario, model)
-        self.margin = self.options.margin if self.options.margin >= 0 else (
-            0.0 if self.inner.avoids_obstacles else BLIND_MARGIN)
+        self.margin = ClearancePolicy.from_options(scenario, safety=self.options) \
+            .filter_margin(self.inner.avoids_obstacles)
         self.check = ClearanceCheck(scenario, self.model,
                                     dataclasses.replace(self.options, margin=self.margin))
         self.interventions = 0
@@ -372,8 +374,17 @@ def wrap_safety(controller: Controller, values: dict[str, Any] | None) -> Contro
     from tracking.core.options import build_options
 
     options = build_options(SafetyOptions, "safety", values)
-    return SafetyFilter(controller, options) if options.filter else controller
+    if not options.filter:
+        return controller
+    module, _, name = FILTERS[options.method].partition(":")
+    return getattr(importlib.import_module(module), name)(controller, options)
 
 
-__all__ = ["ClearanceCheck", "SafetyFilter", "SafetyOptions", "recovery_control", "swept",
-           "wrap_safety"]
+# The filters by ``safety.method``; the kernel filter builds on this module, so the
+# registry imports it when asked (as the controllers' registry does).
+FILTERS = {"sampled": "tracking.controllers.safety:SafetyFilter",
+           "kernel": "tracking.controllers.kernel_filter:KernelFilter"}
+
+
+__all__ = ["BLIND_MARGIN", "FILTERS", "ClearanceCheck", "SafetyFilter", "SafetyOptions",
+           "recovery_control", "swept", "wrap_safety"]

@@ -152,8 +152,6 @@ class VideoRecorder:
     def frame(self, data: mujoco.MjData, t: float) -> np.ndarray:
         """Render ``data`` (its kinematics up to date) as the frame at time ``t`` [s],
         append it to the video and return it."""
-        if self._writer is None:
-            self.open()
         pose = self._pose(data)
         if not self._trail or np.hypot(*(pose[:2] - self._trail[-1][:2])) > _TRAIL_STEP:
             self._trail.append(np.array([pose[0], pose[1], _LINE_Z]))
@@ -161,27 +159,32 @@ class VideoRecorder:
         error = float(np.hypot(pose[0] - ref[0], pose[1] - ref[1]))
         heading = float(abs(wrap_angle(pose[2] - ref[2])))
 
-        self.renderer.update_scene(data, camera=self._camera)
-        scene = self.renderer.scene
+        scene = self.begin(data)
         if self.options.trail:
-            self._polyline(scene, self._ref_path, _BLUE, 2.0)
-            self._polyline(scene, np.array(self._trail + [[pose[0], pose[1], _LINE_Z]]),
-                           _ORANGE, 3.0)
+            self.polyline(scene, self._ref_path, _BLUE, 2.0)
+            self.polyline(scene, np.array(self._trail + [[pose[0], pose[1], _LINE_Z]]),
+                          _ORANGE, 3.0)
         if self._plan is not None and len(self._plan) > 1:
             plan = np.column_stack([self._plan[:, :2], np.full(len(self._plan), _LINE_Z)])
-            self._polyline(scene, plan, _GREEN, 2.0)
-        self._add(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.07, 0.07, 0.07],
-                  [ref[0], ref[1], 0.05], _error_colour(error))
+            self.polyline(scene, plan, _GREEN, 2.0)
+        self.add_geom(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.07, 0.07, 0.07],
+                      [ref[0], ref[1], 0.05], _error_colour(error))
         # A heading arrow over the robot: the chassis is small in a top view of the arena.
-        arrow = self._add(scene, mujoco.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0], _ORANGE)
-        if arrow is not None:
-            tip = pose[:2] + 0.25 * np.array([math.cos(pose[2]), math.sin(pose[2])])
-            mujoco.mjv_connector(arrow, mujoco.mjtGeom.mjGEOM_ARROW, 0.015,
-                                 np.array([pose[0], pose[1], 0.12]), np.array([*tip, 0.12]))
-        label = self._add(scene, mujoco.mjtGeom.mjGEOM_LABEL, [0.1, 0.1, 0.1],
-                          self._label_position(data, pose), _WHITE)
-        if label is not None:
-            label.label = self.label_text(t, error, heading)
+        self.arrow(scene, pose, _ORANGE)
+        self.label(scene, self._label_position(data, pose), self.label_text(t, error, heading),
+                   _WHITE)
+        return self.emit()
+
+    def begin(self, data: mujoco.MjData) -> mujoco.MjvScene:
+        """Start a frame: the scene of ``data`` seen by the camera, to draw on (the encoder
+        is started by the first frame)."""
+        if self._writer is None:
+            self.open()
+        self.renderer.update_scene(data, camera=self._camera)
+        return self.renderer.scene
+
+    def emit(self) -> np.ndarray:
+        """Render the scene :meth:`begin` started, append it to the video and return it."""
         pixels = self.renderer.render()
         self._writer.append_data(pixels)
         self.frames += 1
@@ -197,15 +200,21 @@ class VideoRecorder:
         with the robot, a point 1 m in front of the camera that projects near the frame's
         top-left corner, so the text (drawn rightwards from it) stays in the frame."""
         if self.options.camera == "follow":
-            cam = self._camera.fixedcamid
-            pos, rot = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
-            half_h = math.tan(math.radians(self.model.cam_fovy[cam]) / 2.0)
-            half_w = half_h * self.options.width / self.options.height
-            # camera frame: x right, y up, looking along -z
-            point = pos - rot[:, 2] + rot[:, 0] * (-0.95 * half_w) + rot[:, 1] * (0.8 * half_h)
-            return [float(v) for v in point]
+            return self.screen_point(data, -0.95, 0.8)
         xmin, xmax, ymin, ymax = self.scenario.arena.bounds
         return [xmin + 0.05 * (xmax - xmin), ymax - 0.05 * (ymax - ymin), 0.3]
+
+    def screen_point(self, data: mujoco.MjData, x: float, y: float) -> list[float]:
+        """The point 1 m in front of the camera that projects at (``x``, ``y``) of the
+        frame, both from -1 (left, bottom) to 1 (right, top): a place for text that stays
+        in the frame whatever the camera does."""
+        cam = self._camera.fixedcamid
+        pos, rot = data.cam_xpos[cam], data.cam_xmat[cam].reshape(3, 3)
+        half_h = math.tan(math.radians(self.model.cam_fovy[cam]) / 2.0)
+        half_w = half_h * self.options.width / self.options.height
+        # camera frame: x right, y up, looking along -z
+        point = pos - rot[:, 2] + rot[:, 0] * (x * half_w) + rot[:, 1] * (y * half_h)
+        return [float(v) for v in point]
 
     def set_plan(self, plan: np.ndarray | None) -> None:
         """The controller's predicted positions (N, 2) to draw, or None."""
@@ -217,7 +226,8 @@ class VideoRecorder:
         return chassis_pose(data, int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id]))
 
     @staticmethod
-    def _add(scene: mujoco.MjvScene, kind, size, pos, rgba) -> mujoco.MjvGeom | None:
+    def add_geom(scene: mujoco.MjvScene, kind, size, pos, rgba) -> mujoco.MjvGeom | None:
+        """A decoration geom added to ``scene``, or None when the scene is full."""
         if scene.ngeom >= scene.maxgeom:
             return None
         geom = scene.geoms[scene.ngeom]
@@ -227,9 +237,27 @@ class VideoRecorder:
         scene.ngeom += 1
         return geom
 
+    @classmethod
+    def arrow(cls, scene: mujoco.MjvScene, pose: np.ndarray, rgba: np.ndarray) -> None:
+        """A heading arrow 0.25 m long over the robot at ``pose`` (x, y, θ)."""
+        arrow = cls.add_geom(scene, mujoco.mjtGeom.mjGEOM_ARROW, [0.0, 0.0, 0.0], [0, 0, 0],
+                             rgba)
+        if arrow is not None:
+            tip = pose[:2] + 0.25 * np.array([math.cos(pose[2]), math.sin(pose[2])])
+            mujoco.mjv_connector(arrow, mujoco.mjtGeom.mjGEOM_ARROW, 0.015,
+                                 np.array([pose[0], pose[1], 0.12]), np.array([*tip, 0.12]))
+
+    @classmethod
+    def label(cls, scene: mujoco.MjvScene, pos, text: str, rgba: np.ndarray) -> None:
+        """Text drawn rightwards from the point ``pos``, in the colour ``rgba``."""
+        geom = cls.add_geom(scene, mujoco.mjtGeom.mjGEOM_LABEL, [0.1, 0.1, 0.1], pos, rgba)
+        if geom is not None:
+            geom.label = text
+
     @staticmethod
-    def _polyline(scene: mujoco.MjvScene, points: np.ndarray, rgba: np.ndarray,
-                  width_px: float) -> None:
+    def polyline(scene: mujoco.MjvScene, points: np.ndarray, rgba: np.ndarray,
+                 width_px: float) -> None:
+        """Line segments through ``points`` (N, 3), at most ``_MAX_SEGMENTS`` of them."""
         if len(points) < 2:
             return
         stride = max(1, int(math.ceil((len(points) - 1) / _MAX_SEGMENTS)))
@@ -280,6 +308,38 @@ class VideoRecorder:
         self.close()
 
 
+def between(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:
+    """The pose a fraction ``s`` (clipped to [0, 1]) of the way from pose ``a`` to ``b``:
+    a straight line, the heading turning along the shorter arc."""
+    s = min(max(s, 0.0), 1.0)
+    turn = float(wrap_angle(b[2] - a[2]))
+    return np.array([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), a[2] + s * turn])
+
+
+def pose_at(states: np.ndarray, dt: float, t: float) -> np.ndarray:
+    """The pose at time ``t`` [s] of a run's ``states`` (one row per control step of
+    ``dt`` s), interpolated between steps as :class:`PoseReplay` does."""
+    k = min(max(int(math.floor(t / dt + 1e-9)), 0), len(states) - 2)
+    return between(states[k], states[k + 1], (t - k * dt) / dt)
+
+
+def place(data: mujoco.MjData, adr: int, z: float, pose: np.ndarray) -> None:
+    """Put the free joint whose position starts at ``qpos[adr]`` at ``pose`` (x, y, θ),
+    at height ``z``, upright."""
+    data.qpos[adr:adr + 3] = (pose[0], pose[1], z)
+    data.qpos[adr + 3:adr + 7] = yaw_quat(pose[2])
+
+
+def pose_world(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Bring ``data`` up to date with its ``qpos`` for rendering, without physics."""
+    # Positions of bodies and geoms, then the centres of mass the tracking camera
+    # follows, then cameras and lights: without the last two the frame is lit from
+    # nowhere and the follow camera stays where the run started.
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    mujoco.mj_camlight(model, data)
+
+
 class PoseReplay:
     """Films a simulator without MuJoCo physics: after each control step, the frames due
     in (t_k, t_{k+1}] are rendered with the robot's pose interpolated between the states
@@ -295,16 +355,9 @@ class PoseReplay:
         self._next_frame = 0
 
     def _show(self, pose: np.ndarray, t: float) -> None:
-        q = self.data.qpos
-        q[self._adr:self._adr + 3] = (pose[0], pose[1], self._z)
-        q[self._adr + 3:self._adr + 7] = yaw_quat(pose[2])
+        place(self.data, self._adr, self._z, pose)
         self.data.time = t
-        # Positions of bodies and geoms, then the centres of mass the tracking camera
-        # follows, then cameras and lights: without the last two the frame is lit from
-        # nowhere and the follow camera stays where the run started.
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_comPos(self.model, self.data)
-        mujoco.mj_camlight(self.model, self.data)
+        pose_world(self.model, self.data)
         self.recorder.frame(self.data, t)
 
     def __call__(self, k: int, state: np.ndarray, sim: Any, controller: Any) -> None:
@@ -316,12 +369,9 @@ class PoseReplay:
         self.recorder.set_plan(controller.plan())
         t0, t1 = k * dt, (k + 1) * dt
         a, b = self._previous, np.asarray(state, dtype=float)
-        turn = float(wrap_angle(b[2] - a[2]))
         while self._next_frame * period <= t1 + 1e-9:
             t = self._next_frame * period
-            s = min(max((t - t0) / dt, 0.0), 1.0)
-            self._show(np.array([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]),
-                                 a[2] + s * turn]), t)
+            self._show(between(a, b, (t - t0) / dt), t)
             self._next_frame += 1
         self._previous = b
 

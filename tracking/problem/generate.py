@@ -1,11 +1,14 @@
 """Procedural scenarios: random but valid and solvable problems, written as ordinary
-scenario TOML (plus a CSV for the random closed curves).
+scenario TOML (plus a CSV for the CSV references), drawn from the families of
+:mod:`tracking.problem.families`.
 
-Every scenario ``generate`` returns passes :func:`solvability_problems` (the rule below,
-stated for users in ``docs/scenarios-generated.md``) and loads with
+Every scenario ``generate`` returns passes :func:`solvability_problems` with its family's
+passage width W (the rule below, stated per family for users in
+``docs/scenarios-generated.md``) and loads with
 :func:`tracking.problem.scenario.load_scenario`.
 
-**The rule** (passage width W = ``PASSAGE`` m):
+**The rule** (passage width W: ``PASSAGE`` = 0.5 m for most families, the corridor's gap
+for ``corridor``, 0.25 m for ``clutter``):
 
 1. every obstacle keeps a gap of at least W to each wall;
 2. every two obstacles keep a gap of at least W between their circles;
@@ -14,14 +17,16 @@ stated for users in ``docs/scenarios-generated.md``) and loads with
 5. at least ``MIN_FREE_SHARE`` of the reference (its samples over the run) has a clearance
    of at least W/2: obstacles may sit on the reference, never cover it.
 
-Why it makes a problem solvable: by 1 and 2 the obstacles grown by W/2 are disjoint closed
-disks strictly inside the arena shrunk by W/2, and a rectangle minus disjoint disks inside
-it is connected; so a robot of radius below W/2 (the point robot, MuJoCo's 0.098 m chassis)
-can move between any two points of clearance W/2, the start (3) and the free part of the
-reference (4, 5) among them, and a unicycle that can turn in place follows any such path.
+Why it makes a problem solvable for a robot of radius ρ < W/2 (the point robot, MuJoCo's
+0.098 m chassis and 0.1 m bumper for every family's W): by 1 and 2 the obstacles grown by ρ
+are disjoint closed disks strictly inside the arena shrunk by ρ, and a rectangle minus
+disjoint disks inside it is connected; so the robot can move between any two points of
+clearance W/2 > ρ, the start (3) and the free part of the reference (4, 5) among them, and
+a unicycle that can turn in place follows any such path.
 
-Each scenario ``i`` of seed ``S`` draws from its own generator (seed ``[S, i]``), so
-``--count 40`` starts with the 30 scenarios of ``--count 30``.
+Each scenario ``i`` of seed ``S`` draws from its own generator (seed ``[S, i]`` for the
+default family, ``[S, i, family]`` for the others), so ``--count 40`` starts with the 30
+scenarios of ``--count 30``.
 """
 
 from __future__ import annotations
@@ -35,29 +40,39 @@ from pathlib import Path
 import numpy as np
 
 from tracking.core.errors import ScenarioError
+from tracking.problem.families import (
+    BOUNDS,
+    DT,
+    DURATION,
+    FAMILIES,
+    FAMILY_NAMES,
+    PASSAGE,
+    Draw,
+    csv_text,
+)
 from tracking.problem.scenario import Scenario, scenario_from_dict
 
-PASSAGE = 0.5  # [m] W: the passage every obstacle leaves (5 MuJoCo chassis radii)
 MIN_FREE_SHARE = 0.5  # share of the reference that must be clear by W/2
-BOUNDS = (-3.0, 3.0, -3.0, 3.0)
-DT = 0.5
-DURATION = 60.0  # [s] 120 steps
-RADII = (0.15, 0.6)  # [m] obstacle radii drawn uniformly in this range
-KINDS = ("lissajous", "circle", "csv")
-# speed classes [m/s] of circles and random curves: slow, medium, fast
-SPEEDS = ((0.12, 0.3), (0.3, 0.6), (0.6, 1.0))
-CSV_SAMPLES = 241  # rows of a random curve's CSV (the last one closes the loop)
+SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+# The committed sets: the regression set (`--count 30 --seed 11`, the default family), run by
+# `tracking bench safety` and used for tuning checks; the held-out set (`--family mixed
+# --count 30 --seed 18`), never used by `tracking tune` nor to choose a default.
+REGRESSION_SET = SCENARIOS_DIR / "generated"
+HELD_OUT_SET = SCENARIOS_DIR / "held-out"
+HELD_OUT = {"family": "mixed", "count": 30, "seed": 18}
 
 
 @dataclass(frozen=True)
 class Generated:
-    """One generated scenario: its file names, TOML text, CSV text (or None) and the
-    validated :class:`Scenario` (loaded from the texts)."""
+    """One generated scenario: its file names, TOML text, CSV text (or None), the
+    validated :class:`Scenario` (loaded from the texts), its family and passage width."""
 
     name: str
     toml: str
     csv: str | None
     scenario: Scenario
+    family: str = "classic"
+    passage: float = PASSAGE  # the W its rule holds with
 
     @property
     def files(self) -> list[str]:
@@ -109,102 +124,7 @@ class ArenaWalls:
         return np.minimum.reduce([x - xmin, xmax - x, y - ymin, ymax - y])
 
 
-# --------------------------------------------------------------------------- drawing
-
-
-def _lissajous(rng: np.random.Generator) -> dict:
-    steps = int(rng.choice([60, 80, 100, 120]))
-    i, j = [(1, 1), (1, 2), (2, 1), (1, 3), (3, 1), (2, 3), (3, 2)][int(rng.integers(7))]
-    room = 3.0 - PASSAGE / 2 - 0.05
-    A, B = rng.uniform(0.8, room - 0.3, 2)
-    cx = rng.uniform(-(room - A), room - A)
-    cy = rng.uniform(-(room - B), room - B)
-    w = 2 * math.pi / (steps * DT)
-    return {"kind": "lissajous", "A": float(A), "B": float(B), "a": i * w, "b": j * w,
-            "delta": float(rng.uniform(0, 2 * math.pi)), "center": [float(cx), float(cy)]}
-
-
-def _circle(rng: np.random.Generator, fast_turn: bool) -> dict:
-    room = 3.0 - PASSAGE / 2 - 0.05
-    if fast_turn:  # heading rate v/R above the ω limit of 1 rad/s
-        R = rng.uniform(0.4, 0.8)
-        speed = rng.uniform(1.1, 1.6) * R
-    else:
-        R = rng.uniform(0.6, 2.2)
-        speed = rng.uniform(*SPEEDS[int(rng.integers(3))])
-    steps = max(4, round(2 * math.pi * R / (speed * DT)))  # a whole number of steps a lap
-    speed = 2 * math.pi * R / (steps * DT) * (1 if rng.random() < 0.5 else -1)
-    c = rng.uniform(-(room - R), room - R, 2)
-    return {"kind": "circle", "center": [float(c[0]), float(c[1])], "radius": float(R),
-            "speed": float(speed), "phase": float(rng.uniform(-math.pi, math.pi))}
-
-
-def _curve(rng: np.random.Generator) -> tuple[dict, np.ndarray]:
-    """A smooth closed random curve: a radius r(φ) = R0·(1 + Σ_k a_k cos(kφ + φ_k)),
-    k = 2..4, driven at a constant speed; rows (t, x, y)."""
-    room = 3.0 - PASSAGE / 2 - 0.05
-    phi = np.linspace(0.0, 2 * math.pi, 2001)
-    amp = rng.uniform(0.0, 0.35) * rng.dirichlet(np.ones(3))  # Σ a_k ≤ 0.35: no loops
-    r = np.ones_like(phi)
-    for k, (a, ph) in enumerate(zip(amp, rng.uniform(0, 2 * math.pi, 3), strict=True),
-                                start=2):
-        r += a * np.cos(k * phi + ph)
-    xy = np.stack([r * np.cos(phi), r * np.sin(phi) * rng.uniform(0.6, 1.0)], -1)
-    rot = rng.uniform(0, 2 * math.pi)
-    xy = xy @ np.array([[math.cos(rot), math.sin(rot)], [-math.sin(rot), math.cos(rot)]])
-    half = np.abs(xy).max(axis=0)
-    scale = rng.uniform(0.5, 1.0) * (room - 0.2) / half.max()
-    xy *= scale
-    span = room - np.abs(xy).max(axis=0)
-    xy += rng.uniform(-span, span)
-    if rng.random() < 0.5:
-        xy = xy[::-1]
-    seg = np.hypot(*np.diff(xy, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    speed = rng.uniform(*SPEEDS[int(rng.integers(3))])
-    steps = max(8, round(s[-1] / (speed * DT)))
-    period = steps * DT
-    t = np.linspace(0.0, period, CSV_SAMPLES)
-    q = np.interp(t / period * s[-1], s, np.arange(len(s)))
-    pts = np.stack([np.interp(q, np.arange(len(s)), xy[:, 0]),
-                    np.interp(q, np.arange(len(s)), xy[:, 1])], -1)
-    pts[-1] = pts[0]
-    return {"kind": "csv", "periodic": True}, np.column_stack([t, pts])
-
-
-def _obstacles(rng: np.random.Generator, refs: np.ndarray, n: int) -> list[list[float]]:
-    """Up to ``n`` obstacles satisfying clauses 1 and 2; about half centred near the
-    reference, so it passes through them."""
-    xmin, xmax, ymin, ymax = BOUNDS
-    out: list[list[float]] = []
-    for _ in range(n):
-        for _try in range(200):
-            r = float(rng.uniform(*RADII))
-            if rng.random() < 0.5:
-                p = refs[int(rng.integers(len(refs))), :2] + rng.normal(0.0, 0.6 * r, 2)
-            else:
-                p = rng.uniform([xmin, ymin], [xmax, ymax])
-            cx, cy = float(p[0]), float(p[1])
-            if min(cx - r - xmin, xmax - cx - r, cy - r - ymin, ymax - cy - r) < PASSAGE:
-                continue
-            if any(math.hypot(cx - ox, cy - oy) - r - orad < PASSAGE for ox, oy, orad in out):
-                continue
-            out.append([round(cx, 4), round(cy, 4), round(r, 4)])
-            break
-    return out
-
-
-def _start(rng: np.random.Generator, ref0: np.ndarray, obstacles) -> list[float]:
-    """A pose off the reference's first point: 0.3 to 1 m away, heading within ±90° of the
-    reference's; clause 3 checked by the caller."""
-    d, ang = rng.uniform(0.3, 1.0), rng.uniform(-math.pi, math.pi)
-    th = ref0[2] + rng.uniform(-math.pi / 2, math.pi / 2)
-    return [round(float(ref0[0] + d * math.cos(ang)), 4),
-            round(float(ref0[1] + d * math.sin(ang)), 4),
-            round(float(math.atan2(math.sin(th), math.cos(th))), 4)]
-
-
-def _toml(name: str, ref: dict, start: list[float], obstacles, note: str) -> str:
+def _toml(name: str, draw: Draw, note: str) -> str:
     def val(v):
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -214,60 +134,73 @@ def _toml(name: str, ref: dict, start: list[float], obstacles, note: str) -> str
             return "[" + ", ".join(val(x) for x in v) + "]"
         return repr(float(v)) if isinstance(v, float) else str(v)
 
-    lines = [f"# {note}", f'name = "{name}"', "", "[time]", f"dt = {DT}",
-             f"duration = {DURATION}", "", "[robot]", f"start = {val(start)}", "",
-             "[reference]"]
+    lines = [f"# {note}", f'name = "{name}"', "", "[time]",
+             f"dt = {DT if draw.dt is None else draw.dt}", f"duration = {DURATION}", "",
+             "[robot]", f"start = {val(draw.start)}"]
+    if draw.radius is not None:
+        lines.append(f"radius = {val(float(draw.radius))}")
+    if draw.sigma is not None:
+        lines += ["", "[noise]", f"sigma = {val([float(x) for x in draw.sigma])}"]
+    lines += ["", "[reference]"]
+    ref = dict(draw.ref, path=f"{name}.csv") if draw.csv is not None else draw.ref
     lines += [f"{k} = {val(v)}" for k, v in ref.items()]
     lines += ["", "[arena]", f"bounds = {val(list(BOUNDS))}",
-              "obstacles = [" + ", ".join(val(o) for o in obstacles) + "]", ""]
+              "obstacles = [" + ", ".join(val(o) for o in draw.obstacles) + "]", ""]
     return "\n".join(lines)
 
 
-def generate_one(seed: int, index: int, max_tries: int = 100) -> Generated:
-    """Scenario ``index`` of seed ``seed``: drawn until it satisfies the rule."""
-    rng = np.random.default_rng([seed, index])
-    name = f"gen-{seed}-{index:03d}"
+def _note(family: str, drawn: str, seed: int, index: int, draw: Draw, sc: Scenario) -> str:
+    """The TOML's first line. The default family keeps the regression set's wording."""
+    refs = sc.reference.sample(np.arange(sc.steps + 1))
+    speed = np.hypot(*np.diff(refs[:, :2], axis=0).T).max() / sc.dt
+    turn = np.abs(np.diff(np.unwrap(refs[:, 2]))).max() / sc.dt
+    peaks = f"peak reference speed {speed:.2f} m/s, peak heading rate {turn:.2f} rad/s"
+    if family == "classic":
+        return (f"generated by `tracking scenarios generate` (seed {seed}, #{index}): "
+                f"{draw.detail}, {peaks}")
+    return (f"generated by `tracking scenarios generate --family {family}` (seed {seed}, "
+            f"#{index}): family {drawn}, passage W = {draw.passage:g} m; {draw.detail}, {peaks}")
+
+
+def _rng(seed: int, index: int, family: str) -> np.random.Generator:
+    """Scenario ``index`` of seed ``seed``: the default family's stream is [seed, index]
+    (the regression set's), another family's [seed, index, its place in FAMILY_NAMES]."""
+    if family == "classic":
+        return np.random.default_rng([seed, index])
+    return np.random.default_rng([seed, index, FAMILY_NAMES.index(family)])
+
+
+def generate_one(seed: int, index: int, family: str = "classic",
+                 max_tries: int = 100) -> Generated:
+    """Scenario ``index`` of seed ``seed`` from ``family`` (``mixed``: a family drawn at
+    random for each scenario): drawn until it satisfies the rule with the family's W."""
+    if family not in FAMILY_NAMES:
+        raise ValueError(f"unknown family {family!r} (known: {', '.join(FAMILY_NAMES)})")
+    rng = _rng(seed, index, family)
+    name = f"{'gen' if family == 'classic' else family}-{seed}-{index:03d}"
     for _ in range(max_tries):
-        kind = KINDS[int(rng.integers(len(KINDS)))]
-        csv_rows = None
-        if kind == "lissajous":
-            ref = _lissajous(rng)
-        elif kind == "circle":
-            ref = _circle(rng, fast_turn=rng.random() < 0.25)
-        else:
-            ref, csv_rows = _curve(rng)
-            ref["path"] = f"{name}.csv"
-        csv_text = None
-        if csv_rows is not None:
-            csv_text = "t,x,y\n" + "".join(f"{t:.4f},{x:.5f},{y:.5f}\n" for t, x, y in csv_rows)
+        drawn = family
+        if family == "mixed":
+            drawn = list(FAMILIES)[int(rng.integers(len(FAMILIES)))]
+        draw = FAMILIES[drawn](rng)
+        text_csv = None if draw.csv is None else csv_text(draw.csv)
         with tempfile.TemporaryDirectory() as tmp:
-            if csv_text is not None:
-                (Path(tmp) / f"{name}.csv").write_text(csv_text)
-            probe = scenario_from_dict({"name": name, "time": {"dt": DT, "duration": DURATION},
-                                        "reference": ref, "arena": {"obstacles": []}},
-                                       base_dir=Path(tmp))
-            refs = probe.reference.sample(np.arange(probe.steps + 1))
-            obstacles = _obstacles(rng, refs, int(rng.integers(1, 6)))
-            start = _start(rng, refs[0], obstacles)
-            speed = np.hypot(*np.diff(refs[:, :2], axis=0).T).max() / DT
-            turn = np.abs(np.diff(np.unwrap(refs[:, 2]))).max() / DT
-            note = (f"generated by `tracking scenarios generate` (seed {seed}, #{index}): "
-                    f"{kind}, {len(obstacles)} obstacle(s), peak reference speed "
-                    f"{speed:.2f} m/s, peak heading rate {turn:.2f} rad/s")
-            text = _toml(name, ref, start, obstacles, note)
+            if text_csv is not None:
+                (Path(tmp) / f"{name}.csv").write_text(text_csv)
             try:
-                sc = scenario_from_dict(tomllib.loads(text), source=f"{name}.toml",
-                                        base_dir=Path(tmp))
+                sc = scenario_from_dict(tomllib.loads(_toml(name, draw, "")),
+                                        source=f"{name}.toml", base_dir=Path(tmp))
             except ScenarioError:  # a start inside an obstacle: draw again
                 continue
-        if not solvability_problems(sc):
-            return Generated(name, text, csv_text, sc)
+        if not solvability_problems(sc, draw.passage):
+            text = _toml(name, draw, _note(family, drawn, seed, index, draw, sc))
+            return Generated(name, text, text_csv, sc, drawn, draw.passage)
     raise RuntimeError(f"scenario {index} of seed {seed}: no solvable draw in {max_tries}")
 
 
-def generate(count: int, seed: int) -> list[Generated]:
-    return [generate_one(seed, i) for i in range(count)]
+def generate(count: int, seed: int, family: str = "classic") -> list[Generated]:
+    return [generate_one(seed, i, family) for i in range(count)]
 
 
-__all__ = ["Generated", "MIN_FREE_SHARE", "PASSAGE", "generate", "generate_one",
-           "solvability_problems"]
+__all__ = ["FAMILY_NAMES", "Generated", "HELD_OUT", "HELD_OUT_SET", "MIN_FREE_SHARE",
+           "PASSAGE", "REGRESSION_SET", "generate", "generate_one", "solvability_problems"]

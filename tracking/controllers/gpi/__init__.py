@@ -20,14 +20,25 @@ from tracking.controllers.gpi.policy_file import (
     load_policy,
     save_policy,
 )
-from tracking.controllers.gpi.problem import Problem
+from tracking.controllers.gpi.problem import Problem, fit_grid
 from tracking.controllers.gpi.solver import Progress, Solution, solve
 from tracking.problem.scenario import Scenario
 
 
-def solve_policy(scenario: Scenario, options: GPIOptions,
-                 progress: Progress | None = None) -> tuple[PolicyData, Solution, Problem]:
-    """Build and solve the problem; package the result as :class:`PolicyData`."""
+def fitted_options(scenario: Scenario, options: GPIOptions) -> tuple[GPIOptions, str | None]:
+    """:func:`~tracking.controllers.gpi.problem.fit_grid`, its line (if any) logged as a
+    warning on the ``tracking`` logger."""
+    fitted, note = fit_grid(scenario, options)
+    if note:
+        logging.getLogger("tracking").warning(note)
+    return fitted, note
+
+
+def solve_policy(scenario: Scenario, options: GPIOptions, progress: Progress | None = None,
+                 reduced: str | None = None) -> tuple[PolicyData, Solution, Problem]:
+    """Build and solve the problem; package the result as :class:`PolicyData`. ``reduced``:
+    the line of :func:`fitted_options` when ``options`` is an automatically reduced grid
+    (kept in the policy's info as ``grid_reduced``)."""
     start = time.perf_counter()
     problem = Problem(scenario, options)
     build_s = time.perf_counter() - start
@@ -38,6 +49,8 @@ def solve_policy(scenario: Scenario, options: GPIOptions,
     info["memory_estimate_bytes"] = problem.memory_estimate
     info["n_states"] = problem.grid.n_states
     info["n_controls"] = problem.grid.n_controls
+    if reduced:
+        info["grid_reduced"] = reduced
     data = PolicyData(
         grid=problem.grid, values=sol.values, policy=sol.policy,
         far_value=problem.far_value, terminal_value=problem.terminal_value,
@@ -63,16 +76,21 @@ def tqdm_progress(desc: str = "gpi solve", disable: bool | None = None):
 def obtain_policy(scenario: Scenario, options: GPIOptions) -> tuple[PolicyData, GPIOptions, str]:
     """The policy for a run: from ``options.policy`` when given (checked against the
     scenario and grid), else from the cache, else solved now (and cached). Returns the
-    data, the effective options and where the policy came from."""
+    data, the effective options and where the policy came from. A default grid over
+    ``gpi.max_memory_gb`` is reduced first (:func:`fitted_options`); the cache key is the
+    reduced grid's."""
     if options.policy:
         data = load_policy(options.policy)
         opts = check_compatible(data, options.policy, scenario, options)
         return data, opts, options.policy
+    options, reduced = fitted_options(scenario, options)
     path = cache_path(scenario, options)
     if options.cache and path.is_file():
         try:
             data = load_policy(path)
             opts = check_compatible(data, path, scenario, options)
+            if reduced:
+                data.info["grid_reduced"] = reduced
             return data, opts, f"cache {path}"
         except Exception as exc:  # a damaged cache entry is ours: say so and solve again
             print(f"gpi: ignoring cached policy {path}: {exc}", file=sys.stderr)
@@ -82,7 +100,7 @@ def obtain_policy(scenario: Scenario, options: GPIOptions) -> tuple[PolicyData, 
              f"scenario and grid yet), {where}")
     callback, bar = tqdm_progress(disable=None if log.isEnabledFor(logging.INFO) else True)
     try:
-        data, _, _ = solve_policy(scenario, options, callback)
+        data, _, _ = solve_policy(scenario, options, callback, reduced)
     finally:
         bar.close()
     source = "solved"
@@ -95,5 +113,5 @@ def obtain_policy(scenario: Scenario, options: GPIOptions) -> tuple[PolicyData, 
     return data, options, source
 
 
-__all__ = ["GPIOptions", "PolicyData", "Problem", "Solution", "obtain_policy", "solve",
-           "solve_policy", "tqdm_progress"]
+__all__ = ["GPIOptions", "PolicyData", "Problem", "Solution", "fitted_options",
+           "obtain_policy", "solve", "solve_policy", "tqdm_progress"]

@@ -234,4 +234,5 @@ class GPIController(Controller):
             "grid": g.describe(), "n_states": g.n_states, "n_controls": g.n_controls,
             "iterations": inf.get("iterations"), "residual": inf.get("residual"),
             "solve_time_s": inf.get("solve_time_s"), "recoveries": self.recoveries,
+            "grid_reduced": inf.get("grid_reduced"),
         }}

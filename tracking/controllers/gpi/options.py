@@ -19,6 +19,11 @@ from tracking.core.errors import OptionError
 ONLINE_FIELDS = ("policy", "online", "lookahead_v", "lookahead_w", "cache")
 # Fields that neither define the problem nor its solution (left out of the cache key).
 UNHASHED_FIELDS = (*ONLINE_FIELDS, "max_memory_gb")
+# The grid keys. With all of them at their defaults, a grid over ``max_memory_gb`` is
+# reduced automatically (tracking.controllers.gpi.problem.fit_grid); setting any of them
+# to another value fixes the grid, and one that does not fit is refused.
+GRID_FIELDS = ("xy_half_width", "n_xy", "xy_center_spacing", "n_theta", "theta_center_spacing",
+               "n_v", "n_w", "noise_band")
 
 
 @dataclass(frozen=True)
@@ -53,7 +58,9 @@ class GPIOptions:
     tolerance: float = 1e-3  # stop when the Bellman residual (max-norm) is below this
     max_iterations: int = 60  # improvement steps at most
     eval_sweeps: int = 3  # policy-evaluation sweeps after each improvement (gpi only)
-    max_memory_gb: float = 4.0  # refuse grids whose estimated memory exceeds this
+    # estimated memory [GB] a grid may take: a default grid over it is reduced automatically
+    # (GRID_REDUCTION), a grid set explicitly is refused
+    max_memory_gb: float = 4.0
     # --- online use
     policy: str = ""  # a policy file from `tracking gpi solve`; empty: solve (and cache)
     online: Literal["lookahead", "policy"] = "lookahead"

@@ -24,11 +24,12 @@ step (value ``far_cost / (1 - γ)``); nothing is clipped back onto the grid edge
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 
+from tracking.controllers.clearance import ClearancePolicy
 from tracking.controllers.gpi.grid import (
     Grid,
     band_width,
@@ -39,7 +40,7 @@ from tracking.controllers.gpi.grid import (
     periodic_axis,
     stretched_axis,
 )
-from tracking.controllers.gpi.options import GPIOptions
+from tracking.controllers.gpi.options import GRID_FIELDS, GPIOptions
 from tracking.core.errors import UserError
 from tracking.problem.dynamics import control_cost, error_step, terminal_cost
 from tracking.problem.scenario import Scenario
@@ -75,6 +76,62 @@ def estimate_memory_bytes(grid: Grid, bx: int, by: int) -> int:
     sparse = 12 * grid.n_states * bx * by
     values = 8 * grid.n_states * 6
     return int(axis + sparse + values)
+
+
+def problem_memory(scenario: Scenario, options: GPIOptions) -> tuple[Grid, int]:
+    """The grid of ``scenario`` under ``options`` and its :func:`estimate_memory_bytes`,
+    without building the problem."""
+    g = build_grid(scenario, options)
+    sigma = np.asarray(scenario.noise.sigma, dtype=float)
+    bx = band_width(g.x, sigma[0], options.noise_band)
+    by = band_width(g.y, sigma[1], options.noise_band)
+    return g, estimate_memory_bytes(g, bx, by)
+
+
+# The automatic grid, in this order: n_xy and n_theta by turns (2 nodes a step) down to 21
+# and 16, then again by turns down to 11 and 10 (the control grid stays: it hardly enters
+# the memory). Each step is taken only while the estimate is over
+# AUTO_SHARE of gpi.max_memory_gb (the rest is for the process around the arrays: measured
+# 0.1-0.2 GB over the estimate at 2 to 4 GB).
+AUTO_SHARE = 0.9
+GRID_REDUCTION = ((("n_xy", 21, 2), ("n_theta", 16, 2)), (("n_xy", 11, 2), ("n_theta", 10, 2)))
+
+
+def grid_is_default(options: GPIOptions) -> bool:
+    """Whether every key of :data:`GRID_FIELDS` is at its default (the grid may shrink)."""
+    defaults = GPIOptions()
+    return all(getattr(options, k) == getattr(defaults, k) for k in GRID_FIELDS)
+
+
+def fit_grid(scenario: Scenario, options: GPIOptions) -> tuple[GPIOptions, str | None]:
+    """The options to solve ``scenario`` with: ``options`` itself when its grid fits
+    ``max_memory_gb`` or was set explicitly (a grid key off its default: :class:`Problem`
+    then refuses it), else the first grid of :data:`GRID_REDUCTION` whose estimate is
+    within :data:`AUTO_SHARE` of the limit, with one line
+    saying so (None when nothing changed). When even the end of the reduction does not fit,
+    ``options`` is returned unchanged and :class:`Problem` refuses it as before."""
+    grid0, need0 = problem_memory(scenario, options)
+    if need0 <= options.max_memory_gb * 1e9 or not grid_is_default(options):
+        return options, None
+    limit = AUTO_SHARE * options.max_memory_gb * 1e9
+    opts, need = options, need0
+    for stage in GRID_REDUCTION:
+        while need > limit:
+            moved = False
+            for key, floor, step in stage:
+                if need > limit and getattr(opts, key) - step >= floor:
+                    opts = replace(opts, **{key: getattr(opts, key) - step})
+                    need = problem_memory(scenario, opts)[1]
+                    moved = True
+            if not moved:
+                break
+    if need > limit:
+        return options, None
+    changed = ", ".join(f"{k}={getattr(opts, k)}" for k in ("n_xy", "n_theta")
+                        if getattr(opts, k) != getattr(options, k))
+    return opts, (f"gpi: the default grid ({grid0.describe()}) needs about {need0 / 1e9:.1f} "
+                  f"GB, over gpi.max_memory_gb = {options.max_memory_gb}; solving on a "
+                  f"reduced grid, {changed} (about {need / 1e9:.2f} GB)")
 
 
 @dataclass
@@ -173,17 +230,14 @@ class Problem:
     def _penalty(self, refs: np.ndarray) -> np.ndarray:
         """Collision/out-of-bounds penalty at the positions e + r_t: ``collision_penalty``
         at zero clearance or less (obstacles inflated by the robot radius), ramping
-        linearly to 0 at ``margin`` clearance."""
+        linearly to 0 at ``margin`` clearance (:meth:`ClearancePolicy.penalty_share`)."""
         g, o = self.grid, self.options
         px = g.x[None, :, None] + refs[:, 0, None, None]
         py = g.y[None, None, :] + refs[:, 1, None, None]
         p = np.stack(np.broadcast_arrays(px, py), axis=-1)
         clear = self.scenario.arena.clearance(p, self.scenario.robot.radius)
-        if o.margin > 0:
-            frac = np.clip((o.margin - clear) / o.margin, 0.0, 1.0)
-        else:
-            frac = (clear < 0).astype(float)
-        return o.collision_penalty * frac
+        ramp = ClearancePolicy.from_options(self.scenario, gpi=o)
+        return o.collision_penalty * ramp.penalty_share(clear)
 
     def _far_values(self, T: int) -> np.ndarray:
         """Value of the absorbing far state at slices 0..T: ``far_cost`` per step,
@@ -319,5 +373,5 @@ def describe_problem(problem: Problem) -> str:
             f"estimated memory {problem.memory_estimate / 1e9:.2f} GB")
 
 
-__all__ = ["Problem", "PolicyMatrices", "build_grid", "describe_problem",
-           "estimate_memory_bytes"]
+__all__ = ["GRID_REDUCTION", "Problem", "PolicyMatrices", "build_grid", "describe_problem",
+           "estimate_memory_bytes", "fit_grid", "grid_is_default", "problem_memory"]

@@ -13,10 +13,12 @@ from tracking.core.errors import UserError
 # Modules with a ``register(subparsers)`` function, in the order of ``tracking --help``.
 COMMANDS: list[str] = [
     "tracking.interfaces.cli.run",
+    "tracking.interfaces.cli.compare",
     "tracking.interfaces.cli.sweep",
     "tracking.interfaces.cli.gpi",
     "tracking.interfaces.cli.identify",
     "tracking.interfaces.cli.tune",
+    "tracking.interfaces.cli.safety",
     "tracking.experiments.bench",
 ]
 

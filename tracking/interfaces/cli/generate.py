@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tracking.core.errors import UserError
 from tracking.experiments.arguments import seed
+from tracking.problem.families import FAMILY_NAMES
 
 
 def register(scenarios: argparse.ArgumentParser) -> None:
@@ -15,10 +16,15 @@ def register(scenarios: argparse.ArgumentParser) -> None:
                                    parser_class=type(scenarios))
     g = sub.add_parser("generate", help="write procedural scenarios (TOML, plus CSV curves)",
                        description="Write N random scenarios that validate and are solvable "
-                       "by the rule of docs/scenarios-generated.md: 1 to 5 obstacles, "
-                       "Lissajous, circle and random closed CSV references, slow to beyond "
-                       "the turn-rate limit, starts off the reference.")
+                       "by the rule of docs/scenarios-generated.md, from one family: "
+                       "classic (the default: 1 to 5 obstacles, Lissajous, circle and random "
+                       "closed CSV references, slow to beyond the turn-rate limit, starts off "
+                       "the reference), crossing, hairpin, polygon, corridor, facing, timing, "
+                       "clutter, or mixed (a family drawn at random for each scenario).")
     g.add_argument("--count", type=int, required=True, help="how many scenarios")
+    g.add_argument("--family", default="classic", choices=FAMILY_NAMES,
+                   help="the family to draw from (default: classic; see "
+                   "docs/scenarios-generated.md)")
     g.add_argument("--seed", type=seed, default=0, help="seed of the draw (default: 0)")
     g.add_argument("--out", required=True, metavar="DIR", help="folder to write them into")
     g.add_argument("--force", action="store_true", help="overwrite existing files")
@@ -35,7 +41,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out}: is not a folder")
-    items = generate(args.count, args.seed)
+    items = generate(args.count, args.seed, args.family)
     if not args.force:
         taken = [f for item in items for f in item.files if (out / f).exists()]
         if taken:
@@ -51,9 +57,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
                 fh.write(item.csv)
         with atomic_output(out / f"{item.name}.toml", encoding="utf-8") as fh:
             fh.write(item.toml)
-    for item in items:  # what was written loads and keeps the rule
-        problems = solvability_problems(load_scenario(out / f"{item.name}.toml"))
+    for item in items:  # what was written loads and keeps the rule (its family's W)
+        problems = solvability_problems(load_scenario(out / f"{item.name}.toml"), item.passage)
         if problems:
             raise RuntimeError(f"{item.name}: generated but not solvable: {problems[0]}")
-    print(f"wrote {len(items)} scenarios to {out} (seed {args.seed})")
+    family = "" if args.family == "classic" else f", family {args.family}"
+    print(f"wrote {len(items)} scenarios to {out} (seed {args.seed}{family})")
     return 0

@@ -21,7 +21,8 @@ def register(sub) -> None:
     s = gsub.add_parser("solve", help="solve and write a policy file (.npz)",
                         description="Solve the scenario's stochastic tracking problem by GPI "
                         "and write the grid, value function, policy, options and scenario "
-                        "fingerprint to a .npz file. Grid options: --set gpi.KEY=VALUE.")
+                        "fingerprint to a .npz file. Grid options: --set gpi.KEY=VALUE; a "
+                        "default grid over gpi.max_memory_gb is reduced automatically.")
     add_problem_arguments(s)
     s.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="solve the problem as this plant sees it (mujoco: the chassis "
@@ -33,7 +34,7 @@ def register(sub) -> None:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from tracking.controllers.gpi import solve_policy, tqdm_progress
+    from tracking.controllers.gpi import fitted_options, solve_policy, tqdm_progress
     from tracking.controllers.gpi.options import GPIOptions
     from tracking.controllers.gpi.policy_file import save_policy
     from tracking.controllers.gpi.problem import describe_problem
@@ -52,9 +53,10 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.sim in option_sets:  # checked, though the plant's options do not change the problem
         build_options(simulator_class(args.sim).Options, args.sim, option_sets[args.sim])
     scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
+    options, reduced = fitted_options(scenario, options)  # a default grid over the limit
     callback, bar = tqdm_progress(disable=True if args.quiet else None)
     try:
-        data, sol, problem = solve_policy(scenario, options, callback)
+        data, sol, problem = solve_policy(scenario, options, callback, reduced)
     finally:
         bar.close()
     save_policy(args.out, data)

@@ -1,0 +1,136 @@
+"""The robust viability kernel and the filter on it (issue 22), on the kinematic plant:
+real kernels, real runs; the rollouts that judge the filter are written out here."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tracking.controllers import make_controller
+from tracking.controllers.kernel import Kernel, KernelSpec, kernel_for, leave_probability
+from tracking.experiments.run import run
+from tracking.plants import make_simulator, plant_scenario
+from tracking.plants.prediction import EulerModel
+from tracking.problem.scenario import load_scenario
+
+SCENARIO = "tracking/scenarios/generated/gen-11-000.toml"  # the baseline alone collides
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return plant_scenario("kinematic", load_scenario(SCENARIO))
+
+
+@pytest.fixture(scope="module")
+def kernel(cache, scenario) -> Kernel:
+    return kernel_for(scenario, EulerModel(), KernelSpec())
+
+
+@pytest.fixture(scope="module")
+def kfilter(cache, scenario, kernel):
+    c = make_controller("baseline", None, {"filter": True, "method": "kernel"})
+    c.reset(scenario, EulerModel())
+    return c
+
+
+def test_doomed_state_is_outside_and_open_space_inside(kernel, scenario):
+    cx, cy, r = scenario.arena.obstacles[1]  # (0.07, 1.90), r 0.50
+    # facing the obstacle, 0.08 m from it: one period's noise box (0.12 m) reaches it
+    doomed = np.array([cx, cy - r - 0.08, math.pi / 2])
+    assert not kernel.contains(doomed, np.zeros(2))
+    # facing a wall 0.1 m away: noise pushes it in before it can turn away
+    assert not kernel.contains(np.array([2.9, 0.0, 0.0]), np.zeros(2))
+    # the open middle of the arena, every heading
+    for th in np.linspace(-math.pi, math.pi, 16, endpoint=False):
+        assert kernel.contains(np.array([1.5, -2.0, th]), np.zeros(2))
+    assert 0.5 < kernel.info["viable_cells"] / kernel.info["free_cells"] < 1.0
+
+
+def test_chosen_control_keeps_every_corner_of_the_box_inside(kernel, kfilter, scenario):
+    """1,000 grid states of the kernel, a random nominal control each: the filter's control,
+    rolled out here by the Euler step, sends all 8 corners of the disturbance box into
+    kernel cells, and those cells are clear of every obstacle and wall."""
+    rng = np.random.default_rng(0)
+    p, t, i, j = np.nonzero(kernel.viable)
+    pick = rng.choice(len(i), 1000, replace=False)
+    lo, hi = scenario.robot.u_min, scenario.robot.u_max
+    dt = scenario.dt
+    corners = np.array([[sx, sy, st] for sx in (-1, 1) for sy in (-1, 1) for st in (-1, 1)])
+    changed = 0
+    for n in pick:
+        x = np.array([kernel.x[i[n]], kernel.y[j[n]], kernel.theta[t[n]]])
+        nominal = rng.uniform(lo, hi)
+        u = kfilter.filter(x, nominal)
+        changed += not np.array_equal(u, nominal)
+        assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
+        nxt = x + dt * np.array([math.cos(x[2]) * u[0], math.sin(x[2]) * u[0], u[1]])
+        box = nxt + corners * np.array(kernel.box)
+        assert kernel.contains(box, u).all(), (x, nominal, u)
+        assert (scenario.arena.clearance(box[:, :2], scenario.robot.radius) >= 0).all()
+    assert 0 < changed < 1000  # some nominal controls were kept, some replaced
+
+
+def test_filtered_baseline_no_longer_collides(cache, scenario):
+    sim = make_simulator("kinematic", scenario)
+    alone = run(scenario, sim, make_controller("baseline"), seed=0)
+    assert alone.metrics["collisions"] > 0
+    sim = make_simulator("kinematic", scenario)
+    c = make_controller("baseline", None, {"filter": True, "method": "kernel"})
+    res = run(scenario, sim, c, seed=0)
+    assert res.metrics["collisions"] == 0
+    assert res.metrics["min_clearance"] > 0.0
+    safety = c.info()["safety"]
+    assert safety["method"] == "kernel" and safety["interventions"] > 0
+    assert c.counters()["interventions"] == safety["interventions"]
+    assert safety["leave_probability"] == pytest.approx(leave_probability(3.0))
+
+
+def test_leave_probability_follows_k():
+    assert leave_probability(3.0) == pytest.approx(1 - (1 - 0.0026998) ** 3, rel=1e-4)
+    assert leave_probability(2.0) > leave_probability(3.0) > leave_probability(4.0)
+
+
+def test_start_outside_warns_once_and_steers_out(cache, scenario, caplog):
+    c = make_controller("baseline", None, {"filter": True, "method": "kernel"})
+    c.reset(scenario, EulerModel())
+    x = np.array([2.95, 0.0, 0.0])  # facing the wall, 0.05 m from it
+    with caplog.at_level("WARNING", logger="tracking"):
+        u = c.filter(x, np.array([1.0, 0.0]), 0)
+        c.filter(x, np.array([1.0, 0.0]), 1)
+    warnings = [r for r in caplog.records if "outside the safe set" in r.message]
+    assert len(warnings) == 1 and "\n" not in warnings[0].message
+    assert u[0] < 1.0  # not on into the wall
+    assert c.interventions == 2 and c.outside_steps == 2
+
+
+def test_cache_roundtrip_and_damaged_file(kernel, tmp_path):
+    path = tmp_path / "k.npz"
+    kernel.save(path)
+    back = Kernel.load(path)
+    assert back.key == kernel.key and np.array_equal(back.viable, kernel.viable)
+    path.write_bytes(b"not a kernel")
+    from tracking.core.errors import UserError
+
+    with pytest.raises(UserError, match="not a readable safety kernel file"):
+        Kernel.load(path)
+
+
+def test_cli_kernel_plot(cache, tmp_path, capsys):
+    from tracking.interfaces.cli import main
+
+    png = tmp_path / "kernel.png"
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "viable:" in out and png.stat().st_size > 10_000
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set", "safety.k=-1"]) == 2
+    assert "safety.k" in capsys.readouterr().err

@@ -1,0 +1,86 @@
+"""CEC's settings (``--set cec.KEY=VALUE``); what each obstacle distance means is
+written once, in :class:`tracking.controllers.clearance.ClearancePolicy`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from tracking.core.errors import OptionError
+
+SOLVERS = ("auto", "sqp", "ipopt")
+HESSIANS = ("auto", "exact", "gauss-newton")
+MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
+
+
+@dataclass(frozen=True)
+class CecOptions:
+    """Controller settings (``--set cec.KEY=VALUE``); the problem's numbers (cost weights,
+    control limits, obstacles) come from the scenario."""
+
+    horizon: int = 10  # T, control steps predicted
+    # The obstacle distances: their meaning is ClearancePolicy's (controllers/clearance.py).
+    margin: float = 0.15  # [m] the planning margin
+    slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
+    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # sqp, or ipopt for an actuated model
+    # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
+    # model, less robust).
+    hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
+    dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
+    max_iter: int = 30  # solver iterations per step
+    tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
+    feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
+    constrain_final: bool = False  # also constrain the final predicted position p_T
+    warm_start: bool = True  # start from the previous solution shifted by one step
+    rescue: bool = True  # IPOPT from a cold start: first step and last retry of a failed one
+    # Points inside each step's swept path kept clear of obstacles; -1: 1 on a plant that
+    # moves continuously (MuJoCo), 0 on the report's plant, judged at the samples.
+    path_points: int = -1
+    # Parked inside the margin (plans that stand still there for ESCAPE_AFTER steps):
+    # solve again from turn-away-then-drive guesses and keep the cheapest solution.
+    escape: bool = True
+    escape_margin: float = -1.0  # [m] the escape band; -1: the tightening's largest
+    # A solution whose first step runs into an obstacle or wall is solved again, then
+    # replaced by a stop turning as planned (``vetoes``, ``stops``).
+    veto: bool = True
+    chance_eps: float = 1e-3  # the chance tightening's ε (0: off) ...
+    chance_stages: int = 3  # ... and its S
+
+    def __post_init__(self):
+        if self.horizon < 1:
+            raise OptionError("horizon", f"must be >= 1, got {self.horizon}")
+        if self.horizon > MAX_HORIZON:
+            raise OptionError("horizon", f"must be <= {MAX_HORIZON} steps (the NLP and its "
+                              f"time per step grow with it), got {self.horizon}")
+        if not np.isfinite(self.margin) or self.margin < 0:
+            raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
+        if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:
+            raise OptionError("slack_penalty", f"must be > 0, got {self.slack_penalty}")
+        if self.hessian not in HESSIANS:
+            raise OptionError("hessian", f"must be one of {', '.join(HESSIANS)}, "
+                              f"got {self.hessian!r}")
+        if not np.isfinite(self.dual_tol):
+            raise OptionError("dual_tol", f"must be a finite number, got {self.dual_tol}")
+        if self.solver not in SOLVERS:
+            raise OptionError("solver", f"must be one of {', '.join(SOLVERS)}, "
+                              f"got {self.solver!r}")
+        if self.max_iter < 1:
+            raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
+        if not -1 <= self.path_points <= 8:
+            raise OptionError("path_points", f"must be in -1..8 (-1: by plant), "
+                              f"got {self.path_points}")
+        if not (np.isfinite(self.chance_eps) and 0.0 <= self.chance_eps < 0.5):
+            raise OptionError("chance_eps", f"must be in [0, 0.5) (0: no tightening), "
+                              f"got {self.chance_eps}")
+        if not (np.isfinite(self.escape_margin) and
+                (self.escape_margin >= 0 or self.escape_margin == -1)):
+            raise OptionError("escape_margin", f"must be >= 0 [m], or -1 (the tightening's "
+                              f"largest), got {self.escape_margin}")
+        if self.chance_stages < 1:
+            raise OptionError("chance_stages", f"must be >= 1, got {self.chance_stages}")
+        for key in ("tol", "feasibility_tol"):
+            value = getattr(self, key)
+            if not np.isfinite(value) or value <= 0:
+                raise OptionError(key, f"must be > 0, got {value}")

@@ -1,0 +1,166 @@
+"""CEC's NLP builder: the parametric problem of one (scenario, options, plant model), its
+variables, dynamics, position constraints with the chance tightening, cost and bounds, as
+CasADi expressions and functions. No solver here (:mod:`tracking.controllers.cec.solve`)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from tracking.controllers.cec.options import CecOptions
+from tracking.controllers.clearance import ClearancePolicy
+from tracking.plants.prediction import PlantModel
+from tracking.problem.dynamics import stage_cost, terminal_cost
+from tracking.problem.scenario import Scenario
+
+
+class CecProblem:
+    """The parametric NLP of one (scenario, options) pair, built once.
+
+    Decision vector ``w = [u_0..u_{T-1}, e_1..e_T, s]`` (controls, predicted errors, one
+    slack per constrained stage); parameter ``p = [e_0, r_0..r_T, u_{-1}]`` (the measured
+    error, the reference window, one pose per row, and the command applied over the last
+    period, which a plant with an actuator response remembers).
+
+    The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plants.prediction`):
+    e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Stage t keeps ``policy.stage_pad(t)``
+    (footprint, margin and chance tightening, :class:`ClearancePolicy`) from every obstacle
+    and wall. With ``path_points`` > 0 the swept path of each step up to the last
+    constrained stage is covered too, with ``chord_pad`` (the model's largest path-to-chord
+    distance) added: obstacles at ``path_points`` points of the step's chord, walls at the
+    stages (the chord's ends; a half-plane keeps the chord inside when it keeps its ends, so
+    the path stays inside when the ends keep ``chord_pad`` more)."""
+
+    def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel):
+        self.T = T = options.horizon
+        self.options, self.model = options, model
+        self.policy = ClearancePolicy.from_options(scenario, cec=options)
+        last = T if options.constrain_final or T == 1 else T - 1
+        self.stages = list(range(1, last + 1))
+        S = len(self.stages)
+        self.nu, self.ne, self.ns = 2 * T, 3 * T, S
+        self.nw = self.nu + self.ne + self.ns
+
+        U = ca.SX.sym("u", 2, T)
+        E = ca.SX.sym("e", 3, T)
+        s = ca.SX.sym("s", S)
+        e0 = ca.SX.sym("e0", 3)
+        ref = ca.SX.sym("ref", 3, T + 1)
+        u_prev = ca.SX.sym("u_prev", 2)
+        self.w = ca.vertcat(ca.vec(U), ca.vec(E), s)
+        self.p = ca.vertcat(e0, ca.vec(ref), u_prev)
+        errs = [e0] + [E[:, t] for t in range(T)]
+
+        self.f = self._cost(scenario, errs, U, s)
+        n_path = options.path_points if options.path_points >= 0 else int(model.swept)
+        self.path_points = n_path
+        # The swept path of step t is kept clear through points of its chord, with the
+        # model's largest path-to-chord distance added to their clearance (linear in the
+        # decision variables: the exact path points stall qrqp, measured).
+        self.chord_pad = model.chord_deviation(scenario.dt, scenario.robot.u_min,
+                                               scenario.robot.u_max) if n_path else 0.0
+        dyn, inside = self._dynamics(scenario, errs, E, U, ref, u_prev, n_path)
+        cons = self._positions(scenario, errs, ref, inside, s)
+        self.n_dyn = 3 * T
+        self.n_per_stage = 4 + (1 + n_path) * len(scenario.arena.obstacles)
+        self.g = g = ca.vertcat(*dyn, *cons)
+        self.ng = g.shape[0]
+        self._bounds(scenario)
+        self.nlp = {"x": self.w, "p": self.p, "f": self.f, "g": g}
+        self._objective = ca.Function("cec_f", [self.w, self.p], [self.f])
+        self._constraints = ca.Function("cec_g", [self.w, self.p], [g])
+
+    def _cost(self, scenario: Scenario, errs: list, U: ca.SX, s: ca.SX) -> ca.SX:
+        """Σ γ^t ℓ(e_t, u_t) + q_T(e_T) + ρ·Σ s (the shared stage and terminal costs)."""
+        c, T = scenario.cost, self.T
+        Q, R = c.Q_matrix, c.R_matrix
+        f = terminal_cost(errs[T], Q, c.q, c.heading)
+        for t in range(T):
+            f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R, c.heading)
+        if self.ns:
+            f += self.options.slack_penalty * ca.sum1(s)
+        return f
+
+    def _dynamics(self, scenario: Scenario, errs: list, E: ca.SX, U: ca.SX, ref: ca.SX,
+                  u_prev: ca.SX, n_path: int) -> tuple[list, list]:
+        """The model's step as equality constraints, and the ``n_path`` chord points of
+        each step (absolute positions) for the swept-path constraints."""
+        prev = [u_prev] + [U[:, t] for t in range(self.T - 1)]
+        dyn, inside = [], []
+        for t in range(self.T):
+            pose = errs[t] + ref[:, t]
+            dyn.append(E[:, t] - (self.model.step(pose, U[:, t], prev[t], scenario.dt)
+                                  - ref[:, t + 1]))
+            nxt = E[:, t] + ref[:, t + 1]
+            inside.append([pose + (i / (n_path + 1)) * (nxt - pose)
+                           for i in range(1, n_path + 1)])
+        return dyn, inside
+
+    def _positions(self, scenario: Scenario, errs: list, ref: ca.SX, inside: list,
+                   s: ca.SX) -> list:
+        """Per constrained stage (``n_per_stage`` rows, each >= 0): the four walls, every
+        obstacle, then every obstacle at each chord point of the step ending there."""
+        xmin, xmax, ymin, ymax = scenario.arena.bounds
+        obstacles = scenario.arena.obstacles
+        cons = []
+        for i, t in enumerate(self.stages):
+            pad = self.policy.stage_pad(t)
+            wall = pad + self.chord_pad  # the path bulges up to chord_pad past the chord
+            x, y = errs[t][0] + ref[0, t], errs[t][1] + ref[1, t]
+            cons += [x - (xmin + wall) + s[i], (xmax - wall) - x + s[i],
+                     y - (ymin + wall) + s[i], (ymax - wall) - y + s[i]]
+            cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + pad) + s[i]
+                     for cx, cy, r in obstacles]
+            for q in inside[t - 1]:  # the swept path of the step that ends at stage t
+                cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2)
+                         - (r + pad + self.chord_pad) + s[i]
+                         for cx, cy, r in obstacles]
+        return cons
+
+    def _bounds(self, scenario: Scenario) -> None:
+        """g: dynamics = 0, inequalities >= 0; w: the control box, slacks >= 0."""
+        T, S, robot = self.T, self.ns, scenario.robot
+        n_ineq = self.ng - self.n_dyn
+        self.lbg = np.zeros(self.ng)
+        self.ubg = np.concatenate([np.zeros(self.n_dyn), np.full(n_ineq, np.inf)])
+        self.lbx = np.concatenate([np.tile(robot.u_min, T), np.full(3 * T, -np.inf),
+                                   np.zeros(S)])
+        self.ubx = np.concatenate([np.tile(robot.u_max, T), np.full(3 * T + S, np.inf)])
+
+    def tightening(self, t: int) -> float:
+        """The chance tightening at stage t [m] (:meth:`ClearancePolicy.tightening`)."""
+        return self.policy.tightening(t)
+
+    def objective(self, w: np.ndarray, p: np.ndarray) -> float:
+        """The NLP's cost at ``w`` for parameters ``p``."""
+        return float(self._objective(w, p))
+
+    def constraints(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """g(w) for parameters ``p``: the dynamics rows, then ``n_per_stage`` per stage."""
+        return self._constraints(w, p).full().ravel()
+
+    def with_feasible_slacks(self, w: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``w`` with each stage's slack the least that satisfies all of that stage's
+        inequality constraints (the stages, walls and swept-path points)."""
+        w = w.copy()
+        if not self.ns:
+            return w
+        w[self.nu + self.ne:] = 0.0
+        g = self.constraints(w, p)[self.n_dyn:].reshape(-1, self.n_per_stage)
+        w[self.nu + self.ne:] = np.maximum(0.0, -g.min(axis=1))
+        return w
+
+    def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w``."""
+        return (w[:self.nu].reshape(self.T, 2), w[self.nu:self.nu + self.ne].reshape(self.T, 3),
+                w[self.nu + self.ne:])
+
+    def positions(self, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:
+        """Predicted positions p_0..p_T (T+1, 2) of ``w`` for the window ``ref``."""
+        E = np.vstack([e0, self.split(w)[1]])
+        return E[:, :2] + ref[:, :2]
+
+    def violation(self, w: np.ndarray, g: np.ndarray) -> float:
+        """The largest violation of any constraint or bound by ``w`` with values ``g``."""
+        return float(max(np.max(self.lbg - g), np.max(g - self.ubg),
+                         np.max(self.lbx - w), np.max(w - self.ubx), 0.0))

@@ -1,0 +1,241 @@
+"""The safety filter on a computed safe set (``safety.method = "kernel"``): any controller,
+its control kept while the robot provably stays in the robust viability kernel
+(:mod:`tracking.controllers.kernel`), replaced otherwise.
+
+**Least restrictive.** The nominal control is kept when the box of its successor (the
+plant model's exact prediction from the measured state and the command applied over the
+last period, ± the kernel's disturbance box) touches only kernel cells, and, on a plant
+whose body moves continuously, the swept path inside the period keeps clear (sampled as
+the sampled filter does: :func:`tracking.controllers.safety.swept`, the
+:class:`~tracking.controllers.safety.ClearanceCheck`'s samples and chord sag). A cell is
+the points nearest its node, so the grid's resolution is the extra margin. Otherwise the
+admissible control nearest the nominal one (range-normalised) among the kernel's control
+grid and the sampled filter's candidates. On a lagged model (MuJoCo) a control on the
+kernel's previous-command nodes is checked against the kernel and any other against its
+entry set (the kernel grown back by one step of the lag of an off-node command).
+
+**Outside the kernel** (a start there, or a noise draw beyond the box) no control may be
+admissible: the filter then applies the control whose successor box, grown by
+``GROW`` cells, holds the largest share of kernel cells (ties: the clearest, then the
+nearest the nominal), and says so once per run on the ``tracking`` logger. Each replaced
+control counts as an intervention.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from tracking.controllers.base import Controller
+from tracking.controllers.kernel import (
+    Kernel,
+    KernelSpec,
+    control_grid,
+    kernel_for,
+    leave_probability,
+    model_error,
+    prev_cell,
+)
+from tracking.controllers.safety import ClearanceCheck, SafetyOptions, swept
+from tracking.plants.prediction import PlantModel
+from tracking.problem.scenario import Scenario
+
+GROW = 3  # cells the successor box is grown by to rank controls outside the kernel
+
+
+def box_cells(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: np.ndarray,
+              grow: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """For each successor pose ``y`` (M, 3) with previous-command cell ``p`` (M,): how many
+    cells its disturbance box (grown by ``grow`` cells in x and y) touches, and how many of
+    them are in ``cells`` (a kernel's viable or entry array); outside the grid counts as
+    touched and not in it."""
+    h = np.array([kernel.hx, kernel.hy, kernel.htheta])
+    origin = np.array([kernel.x[0], kernel.y[0], -math.pi])
+    d = (y - origin) / h
+    r = np.asarray(kernel.box) / h + np.array([grow, grow, 0.0])
+    lo = np.ceil(d - r - 0.5 + 1e-9).astype(int)
+    L = (np.floor(d + r + 0.5 - 1e-9).astype(int) - lo + 1)
+    Lm = L.max(axis=0)
+    ax = [lo[:, a, None] + np.arange(Lm[a]) for a in range(3)]  # (M, La)
+    ok = [np.arange(Lm[a]) < L[:, a, None] for a in range(3)]
+    nx, ny, nt = len(kernel.x), len(kernel.y), len(kernel.theta)
+    ii = ax[0][:, :, None, None]
+    jj = ax[1][:, None, :, None]
+    tt = ax[2][:, None, None, :] % nt
+    mask = ok[0][:, :, None, None] & ok[1][:, None, :, None] & ok[2][:, None, None, :]
+    inside = (ii >= 0) & (ii < nx) & (jj >= 0) & (jj < ny)
+    got = cells[p[:, None, None, None], tt, np.clip(ii, 0, nx - 1), np.clip(jj, 0, ny - 1)]
+    good = got & inside & mask
+    return mask.sum(axis=(1, 2, 3)), good.sum(axis=(1, 2, 3))
+
+
+def box_inside(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: int) -> bool:
+    """:func:`box_cells` for one successor pose ``y`` (3,): True when its disturbance box
+    touches only cells of ``cells`` (the filter's hot path, in slices)."""
+    out = []
+    for a, (origin, h, n) in enumerate(((kernel.x[0], kernel.hx, len(kernel.x)),
+                                        (kernel.y[0], kernel.hy, len(kernel.y)),
+                                        (-math.pi, kernel.htheta, len(kernel.theta)))):
+        d, r = (float(y[a]) - origin) / h, kernel.box[a] / h
+        lo, hi = math.ceil(d - r - 0.5 + 1e-9), math.floor(d + r + 0.5 - 1e-9)
+        if a < 2 and (lo < 0 or hi >= n):
+            return False
+        out.append((lo, hi))
+    (i0, i1), (j0, j1), (t0, t1) = out
+    nt = len(kernel.theta)
+    return all(cells[p, t % nt, i0:i1 + 1, j0:j1 + 1].all() for t in range(t0, t1 + 1))
+
+
+class KernelFilter(Controller):
+    """Any controller under the kernel filter (module docstring). Like
+    :class:`~tracking.controllers.safety.SafetyFilter` it takes the wrapped controller's
+    name, passes the applied command on, and adds a ``safety`` table to ``info()`` and the
+    ``interventions`` to ``counters()``."""
+
+    Options = SafetyOptions
+
+    def __init__(self, inner: Controller, options: SafetyOptions | None = None):
+        super().__init__(options)
+        self.inner = inner
+        self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
+        self.interventions = 0
+        self.outside_steps = 0
+
+    def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
+        super().reset(scenario, model)
+        self.inner.reset(scenario, model)
+        o = self.options
+        # the disturbance box stands for the sampled filter's noise tube: no margin beyond
+        # the footprint unless one is asked for
+        self.margin = max(o.margin, 0.0)
+        self.spec = KernelSpec(k=o.k, margin=self.margin)
+        self.kernel = kernel_for(scenario, self.model, self.spec)
+        self.check = ClearanceCheck(scenario, self.model,
+                                    dataclasses.replace(o, margin=self.margin))
+        self._path_need = model_error(self.model)[0] + self.check.sag
+        self._grid = control_grid(scenario, self.spec) if not \
+            self.model.uses_previous_command else self.kernel.prev
+        self._scale = 1.0 / (scenario.robot.u_max - scenario.robot.u_min)
+        self.interventions = 0
+        self.outside_steps = 0
+        self._warned = False
+
+    @property
+    def solver_failures(self) -> int:  # type: ignore[override]
+        return self.inner.solver_failures
+
+    @solver_failures.setter
+    def solver_failures(self, value: int) -> None:
+        if hasattr(self, "inner"):
+            self.inner.solver_failures = value
+
+    def applied(self, u: np.ndarray) -> None:
+        """The command the plant received becomes the previous command of the filter and
+        of the wrapped controller alike."""
+        super().applied(u)
+        self.inner.applied(u)
+
+    def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        nominal = np.asarray(self.inner.act(k, state), dtype=float)
+        return self.filter(np.asarray(state, dtype=float), nominal, k)
+
+    def _successors(self, state: np.ndarray, U: np.ndarray):
+        """Each control's successor pose (M, 3), its previous-command cell, whether it is a
+        kernel node (then judged on the kernel, else on its entry set), and whether its swept
+        path keeps clear."""
+        kern = self.kernel
+        p = prev_cell(kern.prev, kern.prev_shape, U)
+        node = np.all(np.abs(kern.prev[p] - U) < 1e-9, axis=-1)
+        if not self.model.uses_previous_command:
+            node[:] = True
+        if self.model.swept:
+            P = swept(self.model, state, U, self.u_prev, self.check.dt, self.check.n)
+            path_ok = (self.check.clearance(P[:, :-1, :2]).min(axis=-1) - self.margin
+                       >= self._path_need) if P.shape[1] > 1 else np.ones(len(U), bool)
+            return P[:, -1, :], p, node, path_ok
+        up = np.broadcast_to(self.u_prev, U.shape)
+        y = self.model.step(np.broadcast_to(state, (len(U), 3)), U, up, self.check.dt)
+        return y, p, node, np.ones(len(U), bool)
+
+    def admissible(self, state: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """True for each control of ``U`` (M, 2) whose successor box lies in the kernel
+        (entry set for an off-node control of a lagged model) and whose path keeps clear."""
+        y, p, node, path_ok = self._successors(state, U)
+        kern = self.kernel
+        ok = np.zeros(len(U), dtype=bool)
+        for cells, sel in ((kern.viable, node), (kern.entry, ~node)):
+            if sel.any():
+                n, good = box_cells(kern, cells, y[sel], p[sel])
+                ok[sel] = good == n
+        return ok & path_ok
+
+    def _nominal_ok(self, state: np.ndarray, u: np.ndarray) -> bool:
+        """:meth:`admissible` for the nominal control alone, in slices (the hot path)."""
+        if self.model.swept:
+            return bool(self.admissible(state, u[None, :])[0])
+        kern = self.kernel
+        y = self.model.step(state, u, self.u_prev, self.check.dt)
+        p = int(prev_cell(kern.prev, kern.prev_shape, u))
+        return box_inside(kern, kern.viable, y, p)
+
+    def _best_margin(self, state: np.ndarray, U: np.ndarray, nominal: np.ndarray) -> int:
+        """Outside the kernel: the control whose grown successor box holds the largest share
+        of kernel (entry) cells; ties by clearance, then nearness to the nominal."""
+        y, p, _, path_ok = self._successors(state, U)
+        n, good = box_cells(self.kernel, self.kernel.entry, y, p, grow=GROW)
+        share = good / np.maximum(n, 1) + path_ok
+        clear = self.check.clearance(y[:, :2])
+        d = (((U - nominal) * self._scale) ** 2).sum(-1)
+        best = share >= share.max() - 1e-9
+        clear = np.where(best, clear, -np.inf)
+        best &= clear >= clear.max() - 1e-3
+        return int(np.argmin(np.where(best, d, np.inf)))
+
+    def filter(self, state: np.ndarray, nominal: np.ndarray, k: int = 0) -> np.ndarray:
+        """The nominal control if admissible, else the nearest admissible one, else (outside
+        the kernel) the best-margin one; counts an intervention when it replaces the
+        nominal."""
+        if self._nominal_ok(state, nominal):
+            return nominal
+        U = np.concatenate([self._grid, self.check.grid(nominal)])
+        ok = self.admissible(state, U)
+        if ok.any():
+            d = (((U - nominal) * self._scale) ** 2).sum(-1)
+            i = int(np.argmin(np.where(ok, d, np.inf)))
+        else:
+            self.outside_steps += 1
+            if not self._warned:
+                self._warned = True
+                where = "starts" if k == 0 else f"is at step {k}"
+                logging.getLogger("tracking").warning(
+                    f"safety kernel: the robot {where} outside the safe set at "
+                    f"({state[0]:.2f}, {state[1]:.2f}, {state[2]:.2f}): steering by the "
+                    "best margin until it is inside")
+            i = self._best_margin(state, U, nominal)
+        self.interventions += 1
+        return U[i].copy()
+
+    def plan(self) -> np.ndarray | None:
+        return self.inner.plan()
+
+    def info(self) -> dict[str, Any]:
+        kern = self.kernel
+        return {**self.inner.info(),
+                "safety": {"filter": True, "method": "kernel", "k": self.spec.k,
+                           "margin": self.margin, "interventions": self.interventions,
+                           "steps_outside": self.outside_steps,
+                           "leave_probability": leave_probability(self.spec.k),
+                           "kernel": {"key": kern.key, "box": list(kern.box),
+                                      "viable_share": kern.info["viable_cells"]
+                                      / max(kern.info["free_cells"], 1),
+                                      "compute_time_s": kern.info["time_s"]}}}
+
+    def counters(self) -> dict[str, int]:
+        return {**self.inner.counters(), "interventions": self.interventions}
+
+
+__all__ = ["GROW", "KernelFilter", "box_cells", "box_inside"]

@@ -1,0 +1,95 @@
+"""``tracking safety kernel``: compute (or load from the cache) the safety filter's robust
+viability kernel for a scenario and plant, print its figures, and draw its slices."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+
+import numpy as np
+
+from tracking.controllers.kernel import KernelSpec, kernel_for
+from tracking.controllers.safety import SafetyOptions
+from tracking.core.errors import UserError
+from tracking.core.files import check_outputs
+from tracking.core.options import build_options
+from tracking.experiments.arguments import add_problem_arguments, parse_sets
+from tracking.output.plot import _pyplot, draw_arena, save
+from tracking.plants import SIMULATORS, make_simulator, plant_scenario
+from tracking.problem.scenario import load_scenario
+
+HEADINGS = (0.0, 0.5 * math.pi, math.pi, -0.5 * math.pi)  # the slices drawn
+
+
+def register(sub) -> None:
+    p = sub.add_parser("safety", help="the safety filter's computed safe set",
+                       description="The robust viability kernel the kernel safety filter "
+                       "(--set safety.method=kernel) keeps the robot in.")
+    ssub = p.add_subparsers(dest="safety_command", metavar="ACTION", parser_class=type(p))
+    ssub.required = True
+    k = ssub.add_parser("kernel", help="compute the kernel and draw its slices",
+                        description="Compute the kernel of a scenario on a plant's prediction "
+                        "model (or take it from the cache), print its figures and, with "
+                        "--plot, draw its slices at a few headings over the arena (the "
+                        "robot at rest before, on a plant with lag). Options: "
+                        "--set safety.k=3, safety.margin=0.")
+    add_problem_arguments(k)
+    k.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
+                   help="the plant whose prediction model the kernel is computed on "
+                   "(default: kinematic)")
+    k.add_argument("--plot", metavar="PNG", help="draw the kernel's slices here")
+    k.add_argument("--force", action="store_true", help="overwrite an existing --plot file")
+    k.set_defaults(func=cmd_kernel)
+
+
+def cmd_kernel(args: argparse.Namespace) -> int:
+    if args.plot:
+        check_outputs({"--plot": args.plot}, args.force)
+    scenario_sets, option_sets = parse_sets(args.set)
+    unknown = sorted(set(option_sets) - {"safety"})
+    if unknown:
+        raise UserError(f"--set {unknown[0]}.*: `safety kernel` takes only scenario values "
+                        "and safety.* options")
+    options = build_options(SafetyOptions, "safety", option_sets.get("safety"))
+    scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
+    model = make_simulator(args.sim, scenario, noise=False).prediction_model()
+    kernel = kernel_for(scenario, model, KernelSpec(k=options.k,
+                                                    margin=max(options.margin, 0.0)))
+    info = kernel.info
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    print(f"safety kernel: {scenario.name} on {args.sim} ({model.name} model), key {kernel.key}")
+    print(f"grid: {len(kernel.x)} x {len(kernel.y)} x {len(kernel.theta)} headings x "
+          f"{len(kernel.prev)} previous commands; {info['controls']} controls")
+    print(f"disturbance box: ±{kernel.box[0]:.3f} m, ±{kernel.box[1]:.3f} m, "
+          f"±{kernel.box[2]:.3f} rad (k = {info['k']:g}); one-period probability of "
+          f"leaving it {info['leave_probability']:.4f}")
+    print(f"viable: {info['viable_cells']} of {info['free_cells']} collision-free cells "
+          f"({info['viable_cells'] / max(info['free_cells'], 1):.1%}) after "
+          f"{info['iterations']} iterations, computed in {info['time_s']:.1f} s; peak memory "
+          f"(process RSS) {peak:.2f} GB")
+    if args.plot:
+        print(f"wrote {plot_kernel(kernel, scenario, args.plot)}")
+    return 0
+
+
+def plot_kernel(kernel, scenario, path: str):
+    """The kernel's slices at :data:`HEADINGS` (the previous command at rest), over the
+    arena: green where the robot may be with that heading."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(HEADINGS), figsize=(4.2 * len(HEADINGS), 4.6))
+    rest = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
+    p = int(kernel.prev_index(rest))
+    extent = (kernel.x[0] - kernel.hx / 2, kernel.x[-1] + kernel.hx / 2,
+              kernel.y[0] - kernel.hy / 2, kernel.y[-1] + kernel.hy / 2)
+    for ax, th in zip(axes, HEADINGS, strict=True):
+        t = int(np.rint((th + math.pi) / kernel.htheta)) % len(kernel.theta)
+        ax.imshow(kernel.viable[p, t].T, origin="lower", extent=extent, cmap="Greens",
+                  vmin=0, vmax=1.6, interpolation="nearest")
+        draw_arena(ax, scenario)
+        ax.arrow(0.0, 0.0, 0.5 * math.cos(th), 0.5 * math.sin(th), width=0.04, color="k")
+        ax.set_title(f"heading {math.degrees(kernel.theta[t]):.0f}°")
+    fig.suptitle(f"safety kernel of {scenario.name} (green: safe to be there with the "
+                 f"heading of the arrow; ±{kernel.box[0]:.2f} m disturbance box)")
+    fig.tight_layout()
+    return save(fig, plt, path)
