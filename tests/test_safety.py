@@ -151,7 +151,7 @@ def test_the_filter_works_through_the_suite_adapter():
 
 def test_the_vectorised_clearance_is_the_arenas():
     sc = load_scenario("lissajous", {"robot.radius": 0.1})
-    check = ClearanceCheck(sc, EulerModel(), SafetyOptions())
+    check = ClearanceCheck(sc, EulerModel(), SafetyOptions(margin=0.0))
     p = np.random.default_rng(0).uniform(-3.5, 3.5, (50, 7, 2))
     np.testing.assert_allclose(check.clearance(p), sc.arena.clearance(p, 0.1), atol=1e-12)
 

@@ -39,7 +39,7 @@ class Controller(ABC):
     name: ClassVar[str]
     Options: ClassVar[type] = NoOptions
     #: True when the controller keeps clear of obstacles and walls itself (the safety
-    #: filter then keeps no extra margin of its own, see tracking.controllers.safety.BLIND_MARGIN)
+    #: filter then keeps no extra margin of its own, see tracking.controllers.clearance)
     avoids_obstacles: ClassVar[bool] = False
 
     def __init__(self, options: Any = None):

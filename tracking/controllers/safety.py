@@ -132,7 +132,10 @@ class ClearanceCheck:
         lo, hi = scenario.robot.u_min, scenario.robot.u_max
         self.u_min, self.u_max = lo, hi
         o = options
-        margin = max(o.margin, 0.0)  # -1 (by controller) is resolved by the filter
+        if o.margin < 0:
+            raise ValueError("ClearanceCheck: the margin must be resolved first "
+                             "(ClearancePolicy.filter_margin), got -1")
+        margin = o.margin
         # A pose moves at most reach_factor × max |v| × time.
         self.reach = o.reach_factor * float(np.max(np.abs([lo[0], hi[0]]))) * self.dt
         # samples close enough that the chord sag stays below a tenth of the smallest

@@ -37,6 +37,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracking.controllers.base import Controller
+from tracking.controllers.clearance import ClearancePolicy
 from tracking.controllers.gpi import PolicyData, obtain_policy
 from tracking.controllers.gpi.grid import (
     band_width,
@@ -91,7 +92,9 @@ class GPIController(Controller):
         self.grid_controls = np.stack(np.meshgrid(g.v, g.w, indexing="ij"), -1).reshape(-1, 2)
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None
         self.recoveries = 0
-        self._recovery = ClearanceCheck(scenario, self.model, SafetyOptions())
+        recovery = SafetyOptions(margin=ClearancePolicy.from_options(
+            scenario, safety=SafetyOptions()).filter_margin(self.avoids_obstacles))
+        self._recovery = ClearanceCheck(scenario, self.model, recovery)
         self._recovery_U = self._recovery.grid()
 
     def _ref(self, k: int) -> np.ndarray:
