@@ -10,6 +10,10 @@ one per line (invisible on the rendered page):
 
     <!-- readme-test: replace "--seeds 0-19" -> "--seeds 0-1" -->   (text must be there)
     <!-- readme-test: skip: why -->
+
+Every fenced block of the README is either run or skipped with a reason: a block in another
+language, or none (a synopsis, a tree), needs the skip directive, and a line-by-line scan of
+the fences, independent of the extractor, checks that the tests see every block.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 LANGUAGES = {"bash": "shell", "sh": "shell", "python": "python", "toml": "toml"}
 
-_FENCE = re.compile(r"^```(\w+)[ \t]*\n(.*?)^```[ \t]*$", re.M | re.S)
+_FENCE = re.compile(r"^```([\w+-]*)[ \t]*\n(.*?)^```[ \t]*$", re.M | re.S)
 _DIRECTIVE = re.compile(r"^<!--\s*readme-test:\s*(.*?)\s*-->[ \t]*$")
 _REPLACE = re.compile(r'^replace\s+"(.*)"\s*->\s*"(.*)"$')
 
@@ -37,23 +41,22 @@ _REPLACE = re.compile(r'^replace\s+"(.*)"\s*->\s*"(.*)"$')
 @dataclass(frozen=True)
 class Block:
     line: int  # of the opening fence
-    kind: str  # shell, python or toml
+    kind: str | None  # shell, python or toml; None: not runnable (another language or none)
+    language: str  # as the fence gives it ("" when none)
     code: str  # with the directives' replacements applied
     skip: str | None  # why not, when skipped
 
     @property
     def id(self) -> str:
-        return f"README.md:{self.line}:{self.kind}"
+        return f"README.md:{self.line}:{self.kind or self.language or 'plain'}"
 
 
 def readme_blocks(text: str) -> list[Block]:
-    """The README's runnable blocks, with the directives just above each fence applied."""
+    """Every fenced block of the README, with the directives just above its fence applied."""
     lines = text.splitlines()
     blocks = []
     for match in _FENCE.finditer(text):
         kind = LANGUAGES.get(match.group(1))
-        if kind is None:
-            continue
         start = text.count("\n", 0, match.start())  # 0-based line of the fence
         code, skip = match.group(2), None
         above = start - 1
@@ -70,7 +73,7 @@ def readme_blocks(text: str) -> list[Block]:
                 code = code.replace(old, new)
             else:
                 raise AssertionError(f"README.md:{start + 1}: unknown directive {d!r}")
-        blocks.append(Block(start + 1, kind, code, skip))
+        blocks.append(Block(start + 1, kind, match.group(1), code, skip))
     return blocks
 
 
@@ -93,15 +96,39 @@ def run_block(block: Block, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
 
 
-def test_the_readme_has_blocks_to_run():
+def fence_lines(text: str) -> list[int]:
+    """The line numbers of the opening fences, by a plain scan: a line that starts with
+    three backticks opens a block, the next one closes it."""
+    fences = [i + 1 for i, line in enumerate(text.splitlines()) if line.startswith("```")]
+    assert len(fences) % 2 == 0, f"README.md:{fences[-1]}: a fence is never closed"
+    return fences[::2]
+
+
+def test_every_readme_block_is_run_or_skipped_with_a_reason():
+    text = README.read_text(encoding="utf-8")
+    assert [b.line for b in BLOCKS] == fence_lines(text)  # the tests see every block
+    unrun = [b.id for b in BLOCKS if b.kind is None and not b.skip]
+    assert unrun == [], (f"{unrun}: blocks no test runs; give each a language "
+                         f"({', '.join(LANGUAGES)}) or a '<!-- readme-test: skip: why -->'")
+    assert all(b.skip is None or b.skip.strip() for b in BLOCKS)
     kinds = [b.kind for b in BLOCKS if b.skip is None]
     assert kinds.count("shell") >= 3 and kinds.count("python") >= 2 and "toml" in kinds
+
+
+def test_the_block_check_catches_a_block_no_test_runs():
+    text = ("# t\n\n```console\n$ tracking run\n```\n\n<!-- readme-test: skip: a tree -->\n"
+            "```\nmodels/\n```\n\n```bash\ntracking scenarios\n```\n")
+    blocks = readme_blocks(text)
+    assert [b.line for b in blocks] == fence_lines(text) == [3, 8, 12]
+    assert [(b.kind, b.skip) for b in blocks] == [(None, None), (None, "a tree"),
+                                                  ("shell", None)]
 
 
 @pytest.mark.parametrize("block", BLOCKS, ids=[b.id for b in BLOCKS])
 def test_readme_block_runs(block: Block, tmp_path):
     if block.skip:
         pytest.skip(block.skip)
+    assert block.kind is not None, f"{block.id}: no test runs this block (see the module doc)"
     if block.kind == "toml":
         from tracking.problem.scenario import scenario_from_dict
 

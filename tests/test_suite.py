@@ -8,6 +8,7 @@ import json
 import math
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 from dm_control.rl import control
@@ -19,6 +20,7 @@ from tracking.interfaces import suite
 from tracking.interfaces.suite import diffdrive
 from tracking.plants import plant_scenario
 from tracking.plants.mujoco_sim import MujocoSimulator
+from tracking.plants.world import WALL_NAMES, obstacle_name
 from tracking.problem.dynamics import stage_cost
 from tracking.problem.scenario import load_scenario
 
@@ -82,9 +84,47 @@ def test_components_have_names(domain, task):
             assert model.id2name(idx, object_type) != "", (object_type, idx)
 
 
+def camera_view(physics, camera, height=240, width=320):
+    """The geoms a camera sees (by name) and the (row, col) pixels of the robot's geoms."""
+    model = physics.model
+    seg = physics.render(height=height, width=width, camera_id=camera, segmentation=True)
+    ids = np.where(seg[..., 1] == mujoco.mjtObj.mjOBJ_GEOM, seg[..., 0], -1)
+    base = model.name2id("base", "body")
+    robot = [g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == base]
+    seen = {model.id2name(int(g), "geom") for g in np.unique(ids[ids >= 0])}
+    return seen, np.argwhere(np.isin(ids, robot))
+
+
 @pytest.mark.parametrize("domain, task", TASKS)
-def test_model_has_at_least_two_cameras(domain, task):
-    assert suite.load(domain, task).physics.model.ncam >= 2
+def test_the_cameras_top_overview_and_follow_show_the_arena_and_the_robot(domain, task):
+    env = suite.load(domain, task, task_kwargs={"random": 0})
+    env.reset()
+    physics, model = env.physics, env.physics.model
+    assert [model.id2name(i, "camera") for i in range(model.ncam)] == ["top", "overview",
+                                                                       "follow"]
+    obstacles = env.task.scenario.arena.obstacles
+    arena = {*WALL_NAMES, *(obstacle_name(i) for i in range(len(obstacles)))}
+    height, width = 240, 320
+    # top: straight down over the arena's centre, every wall and obstacle in view, the
+    # robot where its pose projects (a pinhole of the camera's fovy at the camera's height)
+    top, robot = camera_view(physics, "top", height, width)
+    assert arena <= top and len(robot) > 0
+    np.testing.assert_allclose(physics.named.data.cam_xmat["top"], [1, 0, 0, 0, 1, 0, 0, 0, 1],
+                               atol=1e-12)
+    cx, cy, cz = physics.named.data.cam_xpos["top"]
+    xmin, xmax, ymin, ymax = env.task.scenario.arena.bounds
+    assert (cx, cy) == pytest.approx(((xmin + xmax) / 2, (ymin + ymax) / 2))
+    focal = (height / 2) / math.tan(math.radians(model.cam_fovy[0]) / 2)
+    x, y, _ = physics.pose()
+    np.testing.assert_allclose(robot.mean(axis=0), [height / 2 - (y - cy) * focal / cz,
+                                                    width / 2 + (x - cx) * focal / cz], atol=2.0)
+    # overview: the whole arena and the robot, from the side
+    overview, robot = camera_view(physics, "overview", height, width)
+    assert arena <= overview and len(robot) > 0
+    # follow: the robot, large and near the middle of the frame
+    _, robot = camera_view(physics, "follow", height, width)
+    assert len(robot) > 0.002 * height * width
+    assert np.all(np.abs(robot.mean(axis=0) - [height / 2, width / 2]) < [height / 8, width / 8])
 
 
 @pytest.mark.parametrize("domain, task", TASKS)
@@ -200,6 +240,59 @@ def test_noise_stream_continues_across_episodes_and_follows_the_seed():
     first, second = episode_ends(1)
     assert not np.array_equal(first, second)
     assert not np.array_equal(first, episode_ends(2)[0])
+
+
+def noisy_observations(env, episodes=2, steps=4):
+    out = []
+    for _ in range(episodes):
+        out.append(env.reset().observation)
+        for k in range(steps):
+            out.append(env.step(np.array([0.4, 0.3 if k % 2 else -0.2])).observation)
+    return {key: np.stack([o[key] for o in out]) for key in out[0]}
+
+
+@pytest.mark.parametrize("random", [7, "RandomState(7)"])
+def test_two_envs_loaded_with_the_same_random_give_the_same_noisy_observations(random):
+    def make():
+        seed = np.random.RandomState(7) if random == "RandomState(7)" else random
+        return suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": seed})
+
+    a, b = noisy_observations(make()), noisy_observations(make())
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def test_the_noise_comes_from_the_tasks_random():
+    """dm_control's convention: a task whose ``random`` is put in the same state before a
+    reset repeats the noisy episode (shimmy's reset(seed) does that)."""
+    env = suite.load("diffdrive", "circle_noisy", task_kwargs={"random": 1,
+                                                               "random_start": False})
+
+    def episode(random):
+        env.task._random = random
+        return noisy_observations(env, episodes=1)["pose"]
+
+    first, again = episode(np.random.RandomState(9)), episode(np.random.RandomState(9))
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, episode(np.random.RandomState(10)))
+
+
+def test_each_episodes_noise_seed_replays_it_on_the_mujoco_simulator():
+    env = suite.load("diffdrive", "lissajous_noisy", task_kwargs={"random": 4,
+                                                                  "random_start": False})
+    sim = MujocoSimulator(env.task.scenario, noise=True)
+    seeds = []
+    for _ in range(2):
+        env.reset()
+        seeds.append(env.task.noise_seed)
+        a, b = [sim.reset(env.task.noise_seed)], [env.physics.pose()]
+        for k in range(6):
+            u = np.array([0.6, math.sin(k / 3)])
+            a.append(sim.step(u))
+            env.step(u)
+            b.append(env.physics.pose())
+        np.testing.assert_array_equal(np.array(a), np.array(b))
+    assert seeds[0] == 4 and seeds[1] != 4  # the first episode is `tracking run --seed 4`'s
 
 
 def test_noise_free_task_does_not_depend_on_the_seed():

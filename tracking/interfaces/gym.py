@@ -12,14 +12,15 @@
 
 Each is a native :class:`gymnasium.Env` (:class:`TrackingEnv`) around the suite's
 environment, so the plant, the task, the observations, the reward and the episode are the
-suite's (:mod:`tracking.interfaces.suite.diffdrive` documents them). Why not shimmy's
-``DmControlCompatibilityV0``: its ``reset(seed=...)`` replaces only the task's
-``RandomState``, not the plant's noise stream, so a noisy task does not repeat after
-``reset(seed)``; and it turns the suite's unbounded observation specs into infinite Box
-bounds. Here ``reset(seed=s)`` reseeds everything
-(:meth:`tracking.interfaces.suite.diffdrive.Track.reseed`: the random start and the noise), and
-every observation has finite bounds from the arena
-and the reference. Gymnasium's ``check_env`` passes on every id without a warning.
+suite's (:mod:`tracking.interfaces.suite.diffdrive` documents them). Shimmy's
+``DmControlCompatibilityV0`` wraps the suite's environments too, and Gymnasium's
+``check_env`` passes through it on every task (the suite's noise comes from the task's
+``random``, which its ``reset(seed=...)`` replaces); but it turns the suite's unbounded
+observation specs into infinite Box bounds, and its ``reset(seed=s)`` does not in general
+replay ``tracking run --sim mujoco --seed s``. Here ``reset(seed=s)`` reseeds everything as that run
+does (:meth:`tracking.interfaces.suite.task.Track.reseed`: the random start and the noise),
+and every observation has finite bounds from the arena and the reference. Gymnasium's
+``check_env`` passes on every id without a warning.
 
 Spaces: actions a Box of shape (2,), the task's (``*_normalised``: [-1, 1]², else the
 (v, ω) ranges); observations a Dict of float64 Boxes with the suite's keys and shapes.

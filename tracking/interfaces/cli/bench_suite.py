@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from tracking.core.errors import UserError
 from tracking.core.files import check_outputs, write_json_atomic
 from tracking.experiments.arguments import seed
 
@@ -30,7 +31,8 @@ def register(sub) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tracking.core.errors import UserError
+    # the suite imports dm_control and MuJoCo: only when this bench runs, not for every
+    # command line the CLI parses
     from tracking.interfaces import suite
     from tracking.plants.mujoco_sim import MujocoSimulator
 
@@ -41,18 +43,38 @@ def cmd_bench(args: argparse.Namespace) -> int:
         names = ", ".join(t for _, t in suite.ALL_TASKS)
         raise UserError(f"--task {args.task}: unknown task (choose from {names})")
     env = suite.load("diffdrive", args.task, task_kwargs={"random": args.seed})
-    task = env.task
-    spec = env.action_spec()
-    rng = np.random.RandomState(args.seed)
-    sim = MujocoSimulator(task.scenario, noise=task.noise)
+    sim = MujocoSimulator(env.task.scenario, noise=env.task.noise)
+    try:
+        suite_sps, plant_sps, steps = _time_episodes(env, sim, args.episodes, args.seed)
+    finally:
+        sim.close()
+    figures = _figures(args, env, suite_sps, plant_sps, steps)
+    sps, plant = figures["suite_steps_per_s"], figures["plant_steps_per_s"]
+    dt = figures["control_timestep_s"]
+    print(f"Suite diffdrive/{args.task}, random actions, {args.episodes} episodes of "
+          f"{steps} steps: median {sps:.0f} control steps/s ({1e3 / sps:.2f} ms a step, "
+          f"{sps * dt:.0f}x real time)")
+    print(f"Bare MuJoCo plant, same controls and noise, timed step by step alongside: median "
+          f"{plant:.0f} steps/s; suite/plant {figures['suite_over_plant']:.3f} (median of the "
+          f"episodes); overhead {figures['overhead_ms_per_step']:.3f} ms a step (observation, "
+          "reward, dm_env)")
+    if args.json:
+        write_json_atomic(args.json, figures)
+    return 0
 
-    # Side by side, step by step: each control step of the suite, then the same control on
-    # the bare plant (from the same start), so both see the machine's load alike.
+
+def _time_episodes(env, sim, episodes: int, seed: int) -> tuple[list[float], list[float], int]:
+    """Control steps per second of the suite and of the bare plant in each episode, and the
+    steps of an episode. Side by side, step by step: each control step of the suite, then
+    the same control on the bare plant (from the same start, with the same noise), so both
+    see the machine's load alike."""
+    task, spec = env.task, env.action_spec()
+    rng = np.random.RandomState(seed)
     suite_sps, plant_sps, steps = [], [], 0
     clock = time.perf_counter
-    for episode in range(args.episodes):
+    for _ in range(episodes):
         env.reset()
-        sim.reset(args.seed + episode)
+        sim.reset()
         sim.plant.set_pose(env.physics.pose())
         sim.plant.finish()
         sim.rng = copy.deepcopy(task.noise_rng)  # the same noise: the same trajectory, bit for bit
@@ -69,13 +91,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
             steps += 1
         suite_sps.append(steps / suite_s)
         plant_sps.append(steps / plant_s)
-    sim.close()
+    return suite_sps, plant_sps, steps
 
+
+def _figures(args: argparse.Namespace, env, suite_sps: list[float], plant_sps: list[float],
+             steps: int) -> dict:
     sps, plant = float(np.median(suite_sps)), float(np.median(plant_sps))
     ratios = [a / b for a, b in zip(suite_sps, plant_sps, strict=True)]
-    ratio = float(np.median(ratios))
-    dt = task.scenario.dt
-    figures = {
+    dt = env.task.scenario.dt
+    return {
         "task": args.task, "episodes": args.episodes, "steps_per_episode": steps,
         "control_timestep_s": dt, "physics_steps_per_control_step":
             int(round(dt / env.physics.timestep())),
@@ -83,14 +107,5 @@ def cmd_bench(args: argparse.Namespace) -> int:
         "plant_steps_per_s": plant, "plant_steps_per_s_all": plant_sps,
         "suite_ms_per_step": 1e3 / sps, "overhead_ms_per_step": 1e3 / sps - 1e3 / plant,
         "real_time_factor": sps * dt,
-        "suite_over_plant": ratio, "suite_over_plant_all": ratios,
+        "suite_over_plant": float(np.median(ratios)), "suite_over_plant_all": ratios,
     }
-    print(f"Suite diffdrive/{args.task}, random actions, {args.episodes} episodes of "
-          f"{steps} steps: median {sps:.0f} control steps/s ({1e3 / sps:.2f} ms a step, "
-          f"{sps * dt:.0f}x real time)")
-    print(f"Bare MuJoCo plant, same controls and noise, timed step by step alongside: median "
-          f"{plant:.0f} steps/s; suite/plant {ratio:.3f} (median of the episodes); overhead "
-          f"{1e3 / sps - 1e3 / plant:.3f} ms a step (observation, reward, dm_env)")
-    if args.json:
-        write_json_atomic(args.json, figures)
-    return 0

@@ -18,7 +18,7 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.experiments.run import run
-from tracking.interfaces.suite.diffdrive import Track
+from tracking.interfaces.suite.task import Track
 from tracking.plants.base import Simulator
 from tracking.problem.scenario import Scenario
 
@@ -30,7 +30,7 @@ class EnvironmentSimulator(Simulator):
     """A suite environment as a simulator. ``scenario`` is the task's (the MuJoCo plant's
     view) with the duration of the environment's episode; ``reset(seed)`` reseeds the
     task's random start and noise (:meth:`Track.reseed`) unless ``seed`` is None, which
-    continues the environment's streams from episode to episode. ``time_step`` is the last
+    lets the environment's ``random`` go on from episode to episode. ``time_step`` is the last
     ``dm_env.TimeStep``; ``records`` what each step gave."""
 
     name = "suite"
@@ -63,8 +63,8 @@ class EnvironmentSimulator(Simulator):
     def reset(self, seed: int | None = None) -> np.ndarray:
         if seed is not None:
             self.task.reseed(seed)
-        self.rng = self.task.noise_rng
         self.time_step = self.env.reset()
+        self.rng = self.task.noise_rng  # the episode's noise stream, drawn at the reset
         self.collided = False
         self.records = {"actions": [], "rewards": [], "discounts": [], "stage_costs": [],
                         "observations": [self._observation()]}

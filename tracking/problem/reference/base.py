@@ -12,6 +12,10 @@ import numpy as np
 
 from tracking.problem.dynamics import wrap_angle
 
+# The largest angle [rad] a scenario may give: a float holds it to 1.2e-10 rad (its ulp);
+# at 1e16 rad the ulp is a whole turn, and wrapping such an angle means nothing.
+MAX_ANGLE = 1e6
+
 
 @dataclass(frozen=True)
 class Reference(ABC):
@@ -19,6 +23,7 @@ class Reference(ABC):
     ``dt``) are the keys of the scenario's ``[reference]`` table for their kind."""
 
     kind: ClassVar[str]
+    angle_keys: ClassVar[tuple[str, ...]] = ()  # keys in rad, checked against MAX_ANGLE
     dt: float = field(default=0.5, kw_only=True)
 
     @abstractmethod
@@ -40,6 +45,16 @@ class Reference(ABC):
         s = self.sample(np.arange(k0, k0 + n))
         s[:, 2] = np.unwrap(s[:, 2])
         return s
+
+    @abstractmethod
+    def speed_floor(self) -> tuple[float, str]:
+        """A lower bound on the reference's top speed [m/s] (its exact top speed where it
+        is known), and the key of its ``[reference]`` table that sets it."""
+
+    def turn_rate(self) -> tuple[float, str] | None:
+        """The rate [rad/s] at which the reference's phase turns, and the key that sets it;
+        None for a reference without one."""
+        return None
 
     @property
     def period_steps(self) -> int | None:

@@ -17,6 +17,7 @@ class Circle(Reference):
     ``speed`` in m/s, negative for clockwise; α(t) is the tangent heading."""
 
     kind = "circle"
+    angle_keys = ("phase",)
     center: tuple[float, float] = (0.0, 0.0)
     radius: float = 1.5
     speed: float = math.pi / 10.0  # one lap of the default circle in 30 s (60 steps)
@@ -33,3 +34,10 @@ class Circle(Reference):
     @property
     def period_s(self) -> float | None:
         return None if self.speed == 0.0 else 2.0 * math.pi * self.radius / abs(self.speed)
+
+    def speed_floor(self) -> tuple[float, str]:
+        return abs(self.speed), "speed"
+
+    def turn_rate(self) -> tuple[float, str] | None:
+        """φ' = |speed| / radius: the tangent heading turns at that rate."""
+        return abs(self.speed) / self.radius, "radius"

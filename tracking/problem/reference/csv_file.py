@@ -10,7 +10,7 @@ import numpy as np
 
 from tracking.core.errors import ScenarioError
 from tracking.problem.dynamics import wrap_angle
-from tracking.problem.reference.base import Reference
+from tracking.problem.reference.base import MAX_ANGLE, Reference
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,10 @@ class CsvReference(Reference):
         if np.any(np.diff(t) <= 0.0):
             bad = int(np.argmax(np.diff(t) <= 0.0)) + 3
             raise ScenarioError(source, key, f"{path} line {bad}: time is not increasing")
+        if arr.shape[1] == 4 and np.abs(arr[:, 3]).max() > MAX_ANGLE:
+            bad = int(np.argmax(np.abs(arr[:, 3]) > MAX_ANGLE)) + 2
+            raise ScenarioError(source, key, f"{path} line {bad}: theta {arr[bad - 2, 3]:g} rad "
+                                f"is beyond ±{MAX_ANGLE:g} rad")
         xy = arr[:, 1:3]
         if arr.shape[1] == 4:
             theta = np.unwrap(arr[:, 3])
@@ -86,3 +90,9 @@ class CsvReference(Reference):
     @property
     def period_s(self) -> float | None:
         return float(self.t[-1] - self.t[0]) if self.periodic else None
+
+    def speed_floor(self) -> tuple[float, str]:
+        """The top speed of the interpolated path: the fastest segment between two rows (a
+        periodic file's jump from its last row back to its first is not counted)."""
+        step = np.hypot(*np.diff(self.xy, axis=0).T) / np.diff(self.t)
+        return float(step.max()), "path"

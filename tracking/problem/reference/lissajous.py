@@ -15,6 +15,7 @@ class Lissajous(Reference):
     """r(t) = center + (A·sin(a·t + δ), B·sin(b·t)), α(t) the heading of ṙ(t)."""
 
     kind = "lissajous"
+    angle_keys = ("delta",)
     A: float = 2.0
     B: float = 2.0
     a: float = 2.0 * math.pi / 50.0  # rad/s
@@ -34,3 +35,13 @@ class Lissajous(Reference):
     @property
     def period_s(self) -> float | None:
         return common_period(self.a, self.b)
+
+    def speed_floor(self) -> tuple[float, str]:
+        """The larger of |A·a| and |B·b|: the speed where x crosses the centre is at least
+        |A·a|, where y does at least |B·b| (the top speed is at most the root of the sum of
+        their squares)."""
+        return max((abs(self.A * self.a), "a"), (abs(self.B * self.b), "b"))
+
+    def turn_rate(self) -> tuple[float, str] | None:
+        """The larger angular frequency, |a| or |b|."""
+        return max((abs(self.a), "a"), (abs(self.b), "b"))
