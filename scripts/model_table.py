@@ -22,7 +22,8 @@ def main() -> None:
     text = table(model_benchmark()) + (
         f"\n\nMeasured by `python scripts/model_table.py` (`tracking bench model`; {machine()}): "
         "RMS errors against the MuJoCo plant with noise off, on 600 steps of fresh "
-        "excitation (another seed than the fit's) and on a closed-loop CEC run; the "
+        "excitation (another seed than the fit's) and on a closed-loop CEC run's commands "
+        "(recorded once, `tracking/plants/data/cec_commands.csv`) replayed open loop; the "
         "10-step errors roll each model forward with the commands that were applied.")
     print(text)
     if args.update_readme:

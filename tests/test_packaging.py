@@ -27,8 +27,12 @@ def test_a_wheel_install_builds_the_mujoco_world(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     for f in ("tracking/models/scene.xml", "tracking/models/diffdrive.xml",
               "tracking/scenarios/lissajous.toml", "tracking/scenarios/circle.toml",
+              "tracking/scenarios/generated/gen-11-003.csv",  # the two committed sets
+              "tracking/scenarios/held-out/mixed-18-000.toml",
+              "tracking/scenarios/held-out/mixed-18-000.csv",
               "tracking/interfaces/cli/__init__.py", "tracking/interfaces/cli/run.py",
-              "tracking/experiments/arguments.py"):
+              "tracking/experiments/arguments.py",
+              "tracking/plants/data/cec_commands.csv"):  # identify replays these commands
         assert f in names
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)

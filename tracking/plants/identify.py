@@ -1,38 +1,36 @@
-"""The MuJoCo plant's prediction model, identified from its compiled MJCF.
+"""The MuJoCo plant's prediction model (:class:`~tracking.plants.actuated.ActuatedUnicycle`),
+identified from its compiled MJCF.
 
-The model (:class:`ActuatedUnicycle`) is the unicycle driven by two velocity-servoed wheels
-whose speeds follow the command through a torque-limited response::
+The plant (:class:`~tracking.plants.mujoco_plant.MujocoPlant`, on an open floor, noise off)
+is driven open loop; no controller is involved. Seven numbers are fitted by
+``scipy.optimize.least_squares`` to its one-step poses: J_σ, J_δ, τ_max, k_v, g_v, g_ω,
+g_ωv (k_v and τ_max start at the MJCF's servo gain and torque limit; the fitted values
+absorb the contact and the integrator).
 
-    σ = (ω_R + ω_L)/2,  δ = (ω_R − ω_L)/2         wheel speeds in modal form [rad/s]
-    τ_i = τ_max · sat(k_v (c_i − ω_i) / τ_max)      servo torque, sat(z) = z / (1 + z⁴)^¼
-    J_σ σ̇ = (τ_L + τ_R)/2,  J_δ δ̇ = (τ_R − τ_L)/2
-    v = g_v r σ,   ω = (g_ω + g_ωv r σ) · 2rδ/b,    ṗ = v (cos θ, sin θ),  θ̇ = ω
+The data (:class:`Recipe`): three episodes of :func:`excitation`, which covers the control
+box with steps to its corners, reversals of ω and v, ramps, holds and random commands (two
+fitted, one held out), and the command sequences of closed-loop CEC runs, recorded once
+(``scripts/record_cec_commands.py``, at the default scenario's control period, on this
+floor) and shipped in ``tracking/plants/data/cec_commands.csv``: replayed open loop, noise
+off, they give the plant exactly the transitions the closed loop saw. The ``train`` run is
+fitted, the ``check`` run is the held-out closed-loop check, the ``benchmark`` run is
+:func:`model_benchmark`'s. Replayed under another control box, the commands are clipped
+to it.
 
-with c = the commanded wheel speeds of (v, ω) (:mod:`tracking.plants.wheels`), r and b the wheel
-radius and track width read from the compiled model. Over one control period it is
-integrated by ``substeps`` RK4 steps, starting from the wheels at the previous command
-(they reach a held command to within about 1 % in 0.5 s, so that command is the
-actuators' state). Seven numbers are fitted by ``scipy.optimize.least_squares`` to the
-one-step poses of the plant, noise off: J_σ, J_δ, τ_max, k_v, g_v, g_ω, g_ωv (k_v and
-τ_max start at the MJCF's servo gain and torque limit; the fitted values absorb the contact
-and the integrator).
-
-The excitation (:func:`excitation`) covers the control box with steps to its corners,
-reversals of ω and v, ramps, holds and random commands, plus the commands of a closed-loop
-CEC run; the fit uses part of it and the rest is held out for the reported errors.
-
-The result is cached under ``$XDG_CACHE_HOME/tracking/identified`` by the fingerprint of the
-compiled robot (the MJB bytes of the identification world with the physics timestep), so
-it is refitted only when the model files, MuJoCo or the timestep change; no one has to run
-``tracking identify`` before a run.
+The result is cached under ``$XDG_CACHE_HOME/tracking/identified`` by its fingerprint
+(:func:`plant_fingerprint`): the compiled identification world (its MJB bytes, the physics
+timestep set), the control period, the control box, the recipe (its version, RK4 substeps,
+excitation length and seed) and the recorded commands. So it is refitted only when one of
+them changes, and no one has to run ``tracking identify`` before a run.
 """
 
 from __future__ import annotations
 
+import csv
+import functools
 import hashlib
 import json
 import logging
-import math
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,86 +38,37 @@ from typing import Any
 
 import numpy as np
 
-from tracking.plants.prediction import PlantModel
-from tracking.problem.dynamics import _join, _lib, _split, wrap_angle
+from tracking.core.errors import UserError
+from tracking.core.files import atomic_output
+from tracking.plants._mujoco import mujoco
+from tracking.plants.actuated import PARAM_NAMES, SUBSTEPS, ActuatedUnicycle
+from tracking.plants.mujoco_plant import MujocoPlant, plant_scenario
+from tracking.plants.prediction import ArcModel, EulerModel, PlantModel
+from tracking.plants.world import SCENE_XML
+from tracking.problem.dynamics import wrap_angle
+from tracking.problem.scenario import Scenario, load_scenario
 
 FORMAT = "tracking-identified-model/1"
-SUBSTEPS = 5  # RK4 steps per control period
+# Bump when the recipe's code changes (the excitation, the data split, the fit, the model):
+# every cached fit is then refitted on first use.
+RECIPE_VERSION = 2
 # Identification world: the robot on an open floor (no walls within reach, no obstacles).
 ID_OVERRIDES = {"arena.bounds": [-500.0, 500.0, -500.0, 500.0], "arena.obstacles": [],
                 "noise.sigma": [0.0, 0.0, 0.0]}
-PARAM_NAMES = ("J_sigma", "J_delta", "tau_max", "k_v", "g_v", "g_w", "g_wv")
+COMMANDS_CSV = Path(__file__).resolve().parent / "data" / "cec_commands.csv"
 
 
 @dataclass(frozen=True)
-class ActuatedUnicycle(PlantModel):
-    """The identified model; see the module docstring for the equations."""
+class Recipe:
+    """How a fit is made; all of it is in the fingerprint."""
 
-    radius: float  # wheel radius r [m]
-    track: float  # track width b [m]
-    J_sigma: float  # effective inertia of the common wheel mode [kg·m²]
-    J_delta: float  # effective inertia of the differential mode [kg·m²]
-    tau_max: float  # servo torque limit [N·m]
-    k_v: float  # servo gain [N·m·s/rad]
-    g_v: float = 1.0  # body speed per wheel speed (slip), v
-    g_w: float = 1.0  # body yaw rate per wheel speed difference (slip), ω
-    g_wv: float = 0.0  # change of that yaw gain with speed [s/m]
-    substeps: int = SUBSTEPS  # RK4 steps per period (a fit is for its count)
-
-    name = "identified"  # type: ignore[misc]
-    uses_previous_command = True  # type: ignore[misc]
-    swept = True  # type: ignore[misc]
-
-    def params(self) -> dict[str, Any]:
-        return asdict(self)
-
-    # ------------------------------------------------------------------ dynamics
-
-    def _rhs(self, px, py, th, s, d, cs, cd, m):
-        r, b = self.radius, self.track
-        eL = (cs - cd) - (s - d)
-        eR = (cs + cd) - (s + d)
-        zL = self.k_v * eL / self.tau_max
-        zR = self.k_v * eR / self.tau_max
-        tL = self.tau_max * zL / (1.0 + zL ** 4) ** 0.25
-        tR = self.tau_max * zR / (1.0 + zR ** 4) ** 0.25
-        v = self.g_v * r * s
-        w = (self.g_w + self.g_wv * r * s) * 2.0 * r * d / b
-        return (v * m.cos(th), v * m.sin(th), w, 0.5 * (tL + tR) / self.J_sigma,
-                0.5 * (tR - tL) / self.J_delta)
-
-    def path(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> list:
-        px, py, th = _split(x, 3)
-        v, om = _split(u, 2)
-        if u_prev is None:  # no history: the wheels at the command (a held command)
-            u_prev = u
-        vp, omp = _split(u_prev, 2)
-        m = _lib(px, v, vp)
-        r, b = self.radius, self.track
-        cs, cd = v / r, om * b / (2.0 * r)
-        st = [px, py, th, vp / r, omp * b / (2.0 * r)]
-        per = max(1, math.ceil(self.substeps / n))
-        h = dt / (per * n)
-        out = []
-        for _ in range(n):
-            for _ in range(per):
-                k1 = self._rhs(*st, cs, cd, m)
-                k2 = self._rhs(*_axpy(st, 0.5 * h, k1), cs, cd, m)
-                k3 = self._rhs(*_axpy(st, 0.5 * h, k2), cs, cd, m)
-                k4 = self._rhs(*_axpy(st, h, k3), cs, cd, m)
-                slope = [(q1 + 2 * q2 + 2 * q3 + q4) / 6.0
-                         for q1, q2, q3, q4 in zip(k1, k2, k3, k4, strict=True)]
-                st = _axpy(st, h, slope)
-            out.append(_join(st[0], st[1], st[2]))
-        return out
-
-    def step(self, x: Any, u: Any, u_prev: Any, dt: float) -> Any:
-        return self.path(x, u, u_prev, dt, 1)[-1]
+    version: int = RECIPE_VERSION  # the recipe's code (see RECIPE_VERSION)
+    substeps: int = SUBSTEPS  # the model's RK4 steps per period
+    steps: int = 900  # excitation steps: three episodes, two fitted, one held out
+    seed: int = 0  # the excitation's random stream
 
 
-def _axpy(x: list, a: float, y) -> list:
-    """x + a·y, entry by entry (numpy or CasADi)."""
-    return [xi + a * yi for xi, yi in zip(x, y, strict=True)]
+RECIPE = Recipe()
 
 
 # ---------------------------------------------------------------------- data
@@ -175,67 +124,67 @@ def excitation(rng: np.random.Generator, steps: int, u_min, u_max) -> np.ndarray
     return np.clip(np.array(out[:steps]), lo, hi)
 
 
-def identification_scenario(scenario=None):
+@functools.cache
+def _commands() -> dict[str, np.ndarray]:
+    sets: dict[str, list] = {}
+    with open(COMMANDS_CSV, newline="") as fh:
+        for row in csv.DictReader(fh):
+            sets.setdefault(row["set"], []).append((float(row["v"]), float(row["w"])))
+    return {name: np.array(rows) for name, rows in sets.items()}
+
+
+def recorded_commands(name: str) -> np.ndarray:
+    """The commands (K, 2) of the recorded closed-loop CEC run ``name`` (``train``,
+    ``check`` or ``benchmark``; see the module docstring)."""
+    return _commands()[name].copy()
+
+
+@functools.cache
+def commands_digest() -> str:
+    """The hash of the recorded commands' file (part of every fingerprint)."""
+    return hashlib.sha256(COMMANDS_CSV.read_bytes()).hexdigest()[:16]
+
+
+def identification_scenario(scenario: Scenario | None = None) -> Scenario:
     """The open floor the plant is excited on: the default scenario's start, with
     ``scenario``'s control period and control box (the default's when None), no walls in
     reach, no obstacles, no noise."""
-    from tracking.problem.scenario import load_scenario
-
     overrides: dict[str, Any] = dict(ID_OVERRIDES)
     if scenario is not None:
         overrides.update({"time.dt": scenario.dt,
                           "robot.v_range": list(scenario.robot.v_range),
                           "robot.w_range": list(scenario.robot.w_range)})
-    return load_scenario("lissajous", overrides)
+    return plant_scenario(load_scenario("lissajous", overrides))
 
 
-def _plant(scenario, scene_xml, timestep):
-    from tracking.plants.mujoco_plant import plant_scenario
-    from tracking.plants.mujoco_sim import MujocoOptions, MujocoSimulator
-    from tracking.plants.world import SCENE_XML
-
-    return MujocoSimulator(plant_scenario(scenario), noise=False,
-                           options=MujocoOptions(timestep=timestep),
-                           scene_xml=SCENE_XML if scene_xml is None else scene_xml)
+def identification_plant(scenario: Scenario | None = None, timestep: float | None = None,
+                         scene_xml=None) -> tuple[MujocoPlant, Scenario]:
+    """The plant on the identification floor for ``scenario``'s control period and box
+    (:func:`identification_scenario`, returned too), physics step ``timestep``."""
+    sc = identification_scenario(scenario)
+    return MujocoPlant.build(sc, timestep, SCENE_XML if scene_xml is None else scene_xml), sc
 
 
-def record(sim, commands: np.ndarray, episode: int) -> Transitions:
-    """Drive ``sim`` (reset first, noise off) with ``commands``; the one-step data."""
-    x = sim.reset(0)
-    xs, prev = [x], np.zeros(2)
-    prevs = []
+def record(plant: MujocoPlant, commands: np.ndarray, episode: int) -> Transitions:
+    """Drive ``plant`` open loop (reset first, noise off) with ``commands``, starting at
+    rest; the one-step data."""
+    plant.reset()
+    xs, prevs, prev = [plant.pose()], [], np.zeros(2)
     for u in commands:
         prevs.append(prev)
-        xs.append(sim.step(u))
+        plant.step(u)
+        xs.append(plant.pose())
         prev = u
     xs = np.array(xs)
     return Transitions(xs[:-1], np.array(commands, float), np.array(prevs), xs[1:],
                        np.full(len(commands), episode))
 
 
-def closed_loop(sim, controller_name: str, steps: int, seed: int, episode: int,
-                options: dict | None = None) -> Transitions:
-    """One-step data of a closed-loop run of a controller tracking the default scenario's
-    reference on the plant ``sim`` (whose world is the open floor: the controller avoids
-    obstacles that are not there, which only shapes its commands). It plans with the
-    Euler step: any command shaping will do for excitation."""
-    from tracking.controllers import make_controller
-    from tracking.problem.scenario import load_scenario
-
-    ref_sc = load_scenario("lissajous", {"time.dt": sim.scenario.dt})
-    ctrl = make_controller(controller_name, options)
-    ctrl.reset(ref_sc)
-    xs, us, prevs = [sim.reset(seed)], [], []
-    prev = np.zeros(2)
-    for k in range(steps):
-        u = np.asarray(ctrl.act(k, xs[-1]), float)
-        prevs.append(prev)
-        us.append(u)
-        xs.append(sim.step(u))
-        prev = u
-    xs = np.array(xs)
-    return Transitions(xs[:-1], np.array(us), np.array(prevs), xs[1:],
-                       np.full(steps, episode))
+def replay(plant: MujocoPlant, scenario: Scenario, name: str, episode: int) -> Transitions:
+    """The recorded closed-loop run ``name`` replayed open loop on ``plant``, its commands
+    clipped to ``scenario``'s control box."""
+    cmds = np.clip(recorded_commands(name), scenario.robot.u_min, scenario.robot.u_max)
+    return record(plant, cmds, episode)
 
 
 # ---------------------------------------------------------------------- fit and errors
@@ -249,18 +198,20 @@ def residuals(model: PlantModel, data: Transitions, dt: float) -> np.ndarray:
     return e
 
 
-def _geometry(sim) -> dict[str, float]:
-    act = sim.model.actuator(0)
-    return {"radius": sim.wheels.radius, "track": sim.wheels.track,
-            "tau_max": float(max(abs(sim.model.actuator_forcerange[act.id]))),
-            "k_v": float(sim.model.actuator_gainprm[act.id][0])}
+def geometry(plant: MujocoPlant) -> dict[str, float]:
+    """What the fit reads from the compiled model: wheel radius, track width, the servo's
+    torque limit and gain."""
+    act = plant.model.actuator(0)
+    return {"radius": plant.wheels.radius, "track": plant.wheels.track,
+            "tau_max": float(max(abs(plant.model.actuator_forcerange[act.id]))),
+            "k_v": float(plant.model.actuator_gainprm[act.id][0])}
 
 
 def fit(data: Transitions, dt: float, geometry: dict[str, float],
         substeps: int = SUBSTEPS) -> ActuatedUnicycle:
     """Least-squares fit of the seven parameters to the one-step poses (position [m] and
     heading [rad] residuals weighted alike)."""
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares  # ~1 s to import; only a fit needs it
 
     base = dict(radius=geometry["radius"], track=geometry["track"], substeps=substeps)
     # inertia guess: the servo's time constant of about 50 ms at gain k_v
@@ -328,19 +279,20 @@ class Identification:
     dt: float
     timestep: float
     held_out: dict = field(default_factory=dict)  # error_figures on held-out excitation
-    closed_loop: dict = field(default_factory=dict)  # ... on the held-out closed-loop run
+    closed_loop: dict = field(default_factory=dict)  # ... on the replayed `check` run
     train_transitions: int = 0
+    recipe: dict = field(default_factory=dict)  # asdict(Recipe) of the fit
+    control_box: dict = field(default_factory=dict)  # {"v_range": .., "w_range": ..}
 
     def to_json(self) -> dict:
         return {"format": FORMAT, "fingerprint": self.fingerprint, "dt": self.dt,
-                "timestep": self.timestep, "model": self.model.params(),
+                "timestep": self.timestep, "control_box": self.control_box,
+                "recipe": self.recipe, "model": self.model.params(),
                 "held_out": self.held_out, "closed_loop": self.closed_loop,
                 "train_transitions": self.train_transitions}
 
     @classmethod
     def from_json(cls, d: dict, where: str) -> Identification:
-        from tracking.core.errors import UserError
-
         try:
             if d.get("format") != FORMAT:
                 raise ValueError(f"format {d.get('format')!r}, expected {FORMAT!r}")
@@ -352,73 +304,71 @@ class Identification:
             return cls(model=model, fingerprint=str(d["fingerprint"]), dt=float(d["dt"]),
                        timestep=float(d["timestep"]), held_out=dict(d.get("held_out", {})),
                        closed_loop=dict(d.get("closed_loop", {})),
-                       train_transitions=int(d.get("train_transitions", 0)))
+                       train_transitions=int(d.get("train_transitions", 0)),
+                       recipe=dict(d.get("recipe", {})),
+                       control_box=dict(d.get("control_box", {})))
         except (KeyError, TypeError, ValueError) as exc:
             raise UserError(f"{where}: not an identified model file ({exc})") from None
 
 
-def plant_fingerprint(scenario=None, timestep: float | None = None, scene_xml=None) -> str:
-    """The hash of the compiled identification world (MJB bytes, physics timestep set) and
-    the control period: what the identified model depends on. Compiling the world takes a
-    few ms, so it is done once per set of inputs (the model files' bytes included): every
-    MuJoCo run asks for its model."""
-    key = _inputs_key(scenario, timestep, scene_xml)
+def plant_fingerprint(scenario: Scenario | None = None, timestep: float | None = None,
+                      scene_xml=None, recipe: Recipe = RECIPE) -> str:
+    """The fingerprint of what an identified model depends on (see the module docstring).
+    Compiling the world takes a few ms, so it is done once per set of inputs (the model
+    files' bytes included): every MuJoCo run asks for its model."""
+    key = _inputs_key(scenario, timestep, scene_xml, recipe)
     if key not in _FINGERPRINTS:
-        sim = _plant(identification_scenario(scenario), scene_xml, timestep)
-        _FINGERPRINTS[key] = _fingerprint_of(sim)
+        plant, sc = identification_plant(scenario, timestep, scene_xml)
+        _FINGERPRINTS[key] = _fingerprint_of(plant, sc, recipe)
     return _FINGERPRINTS[key]
 
 
 _FINGERPRINTS: dict[tuple, str] = {}
 
 
-def _inputs_key(scenario, timestep: float | None, scene_xml) -> tuple:
-    """What the compiled identification world is made of: the bytes of the MJCF files
-    beside the scene (it includes the robot from there), MuJoCo's version, the physics
-    timestep, and the scenario's control period and control box."""
-    from tracking.plants._mujoco import mujoco
-    from tracking.plants.world import SCENE_XML
-
+def _inputs_key(scenario, timestep: float | None, scene_xml, recipe: Recipe) -> tuple:
+    """What the compiled identification world and the fit are made of: the bytes of the
+    MJCF files beside the scene (it includes the robot from there), MuJoCo's version, the
+    physics timestep, the scenario's control period and control box, the recipe."""
     folder = Path(SCENE_XML if scene_xml is None else scene_xml).resolve().parent
     files = hashlib.sha256()
     for f in sorted(folder.glob("*.xml")):
         files.update(f.name.encode() + b"\0" + f.read_bytes())
     problem = None if scenario is None else (scenario.dt, tuple(scenario.robot.v_range),
                                              tuple(scenario.robot.w_range))
-    return (str(folder), files.hexdigest(), mujoco.__version__, timestep, problem)
+    return (str(folder), files.hexdigest(), mujoco.__version__, timestep, problem, recipe)
 
 
-def _fingerprint_of(sim) -> str:
-    from tracking.plants._mujoco import mujoco
-
-    buf = np.zeros(mujoco.mj_sizeModel(sim.model), dtype=np.uint8)
-    mujoco.mj_saveModel(sim.model, None, buf)
+def _fingerprint_of(plant: MujocoPlant, scenario: Scenario, recipe: Recipe) -> str:
+    buf = np.zeros(mujoco.mj_sizeModel(plant.model), dtype=np.uint8)
+    mujoco.mj_saveModel(plant.model, None, buf)
     h = hashlib.sha256(buf.tobytes())
-    h.update(json.dumps({"dt": sim.scenario.dt, "format": FORMAT,
-                         "substeps": SUBSTEPS}).encode())
+    h.update(json.dumps({
+        "format": FORMAT, "dt": scenario.dt, "timestep": float(plant.model.opt.timestep),
+        "v_range": list(scenario.robot.v_range), "w_range": list(scenario.robot.w_range),
+        "recipe": asdict(recipe), "commands": commands_digest()}, sort_keys=True).encode())
     return h.hexdigest()[:20]
 
 
-def identify(scenario=None, timestep: float | None = None, scene_xml=None, seed: int = 0,
-             steps: int = 900, closed_loop_steps: int = 240,
-             substeps: int = SUBSTEPS) -> Identification:
-    """Excite the plant (noise off), fit the model on 2/3 of the excitation plus one
-    closed-loop CEC run, report errors on the rest and on a second closed-loop run."""
-    sim = _plant(identification_scenario(scenario), scene_xml, timestep)
-    dt = sim.scenario.dt
-    rng = np.random.default_rng(seed)
-    lo, hi = sim.scenario.robot.u_min, sim.scenario.robot.u_max
-    episodes = [record(sim, excitation(rng, steps // 3, lo, hi), i) for i in range(3)]
-    train = [episodes[0], episodes[1], closed_loop(sim, "cec", closed_loop_steps, 0, 3)]
-    held = episodes[2]
-    check = closed_loop(sim, "cec", closed_loop_steps, 0, 4, {"margin": 0.25, "horizon": 8})
-    data = Transitions.concat(train)
-    model = fit(data, dt, _geometry(sim), substeps)
-    return Identification(model=model, fingerprint=_fingerprint_of(sim), dt=dt,
-                          timestep=float(sim.model.opt.timestep),
-                          held_out=error_figures(model, held, dt),
-                          closed_loop=error_figures(model, check, dt),
-                          train_transitions=len(data))
+def identify(scenario: Scenario | None = None, timestep: float | None = None, scene_xml=None,
+             recipe: Recipe = RECIPE) -> Identification:
+    """Excite the plant open loop (noise off), fit the model on two episodes of excitation
+    plus the replayed ``train`` run, report errors on the third episode and on the
+    replayed ``check`` run."""
+    plant, sc = identification_plant(scenario, timestep, scene_xml)
+    dt = sc.dt
+    rng = np.random.default_rng(recipe.seed)
+    lo, hi = sc.robot.u_min, sc.robot.u_max
+    episodes = [record(plant, excitation(rng, recipe.steps // 3, lo, hi), i) for i in range(3)]
+    data = Transitions.concat([episodes[0], episodes[1], replay(plant, sc, "train", 3)])
+    model = fit(data, dt, geometry(plant), recipe.substeps)
+    return Identification(model=model, fingerprint=_fingerprint_of(plant, sc, recipe), dt=dt,
+                          timestep=float(plant.model.opt.timestep),
+                          held_out=error_figures(model, episodes[2], dt),
+                          closed_loop=error_figures(model, replay(plant, sc, "check", 4), dt),
+                          train_transitions=len(data), recipe=asdict(recipe),
+                          control_box={"v_range": list(sc.robot.v_range),
+                                       "w_range": list(sc.robot.w_range)})
 
 
 def cache_dir() -> Path:
@@ -430,10 +380,10 @@ def cache_dir() -> Path:
 _MEMO: dict[str, Identification] = {}
 
 
-def identified(scenario=None, timestep: float | None = None, scene_xml=None,
-               cache: bool = True, quiet: bool = False) -> Identification:
-    """The identification of the plant for ``scenario``'s robot and control period: from
-    memory, else from the cache, else fitted now (a few seconds) and cached."""
+def identified(scenario: Scenario | None = None, timestep: float | None = None,
+               scene_xml=None, cache: bool = True, quiet: bool = False) -> Identification:
+    """The identification of the plant for ``scenario``'s robot, control period and box:
+    from memory, else from the cache, else fitted now (a few seconds) and cached."""
     fp = plant_fingerprint(scenario, timestep, scene_xml)
     if fp in _MEMO:
         return _MEMO[fp]
@@ -458,35 +408,32 @@ def identified(scenario=None, timestep: float | None = None, scene_xml=None,
 
 
 def save(ident: Identification, path: str | Path) -> None:
-    from tracking.core.files import atomic_output
-
     with atomic_output(path) as fh:
         json.dump(ident.to_json(), fh, indent=2, allow_nan=False)
         fh.write("\n")
 
 
-__all__ = ["ActuatedUnicycle", "Identification", "Transitions", "closed_loop", "error_figures",
-           "excitation", "fit", "horizon_errors", "identified", "identify",
-           "plant_fingerprint", "record", "residuals"]
-
-
-def model_benchmark(scenario=None, timestep: float | None = None, seed: int = 7,
-                    steps: int = 600, T: int = 10) -> dict[str, dict[str, dict]]:
+def model_benchmark(scenario: Scenario | None = None, timestep: float | None = None,
+                    seed: int = 7, steps: int = 600, T: int = 10) -> dict[str, dict[str, dict]]:
     """Prediction errors of the Euler step, the exact arc and the identified model against
-    the MuJoCo plant, on fresh excitation (seed ``seed``, never used by a fit) and on a
-    closed-loop CEC run: ``{data set: {model name: error_figures}}``."""
-    from tracking.plants.prediction import ArcModel, EulerModel
-
+    the MuJoCo plant, on fresh excitation (seed ``seed``, never used by a fit) and on the
+    replayed ``benchmark`` closed-loop run: ``{data set: {model name: error_figures}}``."""
     ident = identified(scenario, timestep)
-    sim = _plant(identification_scenario(scenario), None, timestep)
-    dt = sim.scenario.dt
+    plant, sc = identification_plant(scenario, timestep)
     rng = np.random.default_rng(seed)
-    lo, hi = sim.scenario.robot.u_min, sim.scenario.robot.u_max
+    lo, hi = sc.robot.u_min, sc.robot.u_max
     sets = {
-        "excitation": Transitions.concat([record(sim, excitation(rng, steps // 2, lo, hi), i)
+        "excitation": Transitions.concat([record(plant, excitation(rng, steps // 2, lo, hi), i)
                                           for i in range(2)]),
-        "closed_loop": closed_loop(sim, "cec", 240, seed, 0, {"margin": 0.2, "horizon": 12}),
+        "closed_loop": replay(plant, sc, "benchmark", 0),
     }
     models = {"euler": EulerModel(), "arc": ArcModel(), "identified": ident.model}
-    return {name: {m: error_figures(model, data, dt, T) for m, model in models.items()}
+    return {name: {m: error_figures(model, data, sc.dt, T) for m, model in models.items()}
             for name, data in sets.items()}
+
+
+__all__ = ["ActuatedUnicycle", "Identification", "RECIPE", "Recipe", "Transitions",
+           "commands_digest", "error_figures", "excitation", "fit", "geometry",
+           "horizon_errors", "identification_plant", "identification_scenario", "identified",
+           "identify", "model_benchmark", "plant_fingerprint", "record", "recorded_commands",
+           "replay", "residuals"]

@@ -6,8 +6,9 @@ Build it for the scenario as the plant sees it: ``MujocoSimulator(plant_scenario
 (:func:`tracking.plants.plant_scenario`), which raises ``robot.radius`` to the footprint.
 
 Controllers plan with :meth:`MujocoSimulator.prediction_model`, the model identified from
-this MJCF (:mod:`tracking.plants.identify`): the wheels' torque-limited response to a command
-change is in it.
+this MJCF (:mod:`tracking.plants.identify`, which drives the :class:`MujocoPlant` open loop
+and never imports this module): the wheels' torque-limited response to a command change is
+in it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from tracking.core.errors import OptionError
 from tracking.plants.base import Simulator
+from tracking.plants.identify import identified
 from tracking.plants.mujoco_plant import MujocoPlant, check_plant_scenario, plant_scenario
 from tracking.plants.prediction import PlantModel
 from tracking.plants.world import SCENE_XML
@@ -95,8 +97,6 @@ class MujocoSimulator(Simulator):
         """The model identified from this plant's compiled MJCF (:mod:`tracking.plants.identify`):
         the unicycle with the wheels' torque-limited response, fitted once per model and
         cached."""
-        from tracking.plants.identify import identified
-
         return identified(self.scenario, self.options.timestep, self.scene_xml).model
 
     # ------------------------------------------------------------------ the pieces

@@ -16,8 +16,8 @@ def register(sub) -> None:
                        description="One-step and 10-step position and heading RMS errors "
                        "of the Euler step, the exact arc and the identified model against "
                        "the MuJoCo plant (noise off), on fresh excitation and on a "
-                       "closed-loop CEC run. Targets for the identified model: one-step "
-                       "<= 5 mm and <= 5 mrad.")
+                       "recorded closed-loop CEC run's commands, replayed. Targets for the "
+                       "identified model: one-step <= 5 mm and <= 5 mrad.")
     p.add_argument("--json", metavar="PATH", help="write the figures here")
     p.add_argument("--force", action="store_true", help="overwrite --json")
     p.set_defaults(func=cmd_bench)

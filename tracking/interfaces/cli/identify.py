@@ -11,11 +11,11 @@ from tracking.core.files import check_outputs
 
 def register(sub) -> None:
     p = sub.add_parser("identify", help="identify the MuJoCo plant's prediction model",
-                       description="Excite the MuJoCo plant (noise off) with steps, reversals, "
-                       "ramps and a closed-loop CEC run, fit the wheels' torque-limited "
-                       "response by least squares and print the held-out one-step and "
-                       "10-step errors. Runs use the cached fit on their own; this command "
-                       "refits and shows it.")
+                       description="Drive the MuJoCo plant open loop (noise off) with steps, "
+                       "reversals, ramps and the recorded commands of a closed-loop CEC run, "
+                       "fit the wheels' torque-limited response by least squares and print "
+                       "the held-out one-step and 10-step errors. Runs use the cached fit on "
+                       "their own; this command refits and shows it.")
     p.add_argument("--sim", default="mujoco", choices=["mujoco"],
                    help="the plant (only MuJoCo has an identified model)")
     p.add_argument("--timestep", type=float, default=None,
@@ -39,7 +39,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
           f"{ident.train_transitions} transitions fitted)")
     print(json.dumps(ident.model.params(), indent=2))
     for name, figs in (("held-out excitation", ident.held_out),
-                       ("held-out closed loop", ident.closed_loop)):
+                       ("held-out closed loop (replayed)", ident.closed_loop)):
         print(f"{name}: one-step {1000 * figs['one_step_position_rms_m']:.2f} mm, "
               f"{1000 * figs['one_step_heading_rms_rad']:.2f} mrad RMS; "
               f"{figs['horizon_steps']}-step {1000 * figs['horizon_position_rms_m']:.2f} mm, "
