@@ -40,7 +40,9 @@ an out-of-range control.
 The package, in the order a step uses it: :mod:`.options` (``CecOptions``),
 :mod:`.problem` (the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy:
 solver choice, warm start, retries, rescue, fallback), :mod:`.recovery` (the escape, the
-veto and the stop-and-turn) and :mod:`.controller` (``CecController``).
+veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
+:mod:`.compiled` writes the NLP's functions as C, compiles and caches them on disk
+(``codegen=auto``; off by default: a new problem costs a compile of 30–160 s).
 """
 
 from tracking.controllers.cec.controller import CecController

@@ -87,6 +87,7 @@ class CecController(Controller):
 
     def info(self) -> dict[str, Any]:
         return {"solver": self.solvers.solver_name, "hessian": self.solvers.hessian,
+                "compiled": self.solvers.compiled,
                 "horizon": self.options.horizon,
                 "margin": self.options.margin, "model": self.model.describe(),
                 "path_points": self.problem.path_points,

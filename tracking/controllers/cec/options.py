@@ -12,6 +12,7 @@ from tracking.core.errors import OptionError
 
 SOLVERS = ("auto", "sqp", "ipopt")
 HESSIANS = ("auto", "exact", "gauss-newton")
+CODEGENS = ("auto", "off")
 MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 
 
@@ -47,6 +48,11 @@ class CecOptions:
     veto: bool = True
     chance_eps: float = 1e-3  # the chance tightening's ε (0: off) ...
     chance_stages: int = 3  # ... and its S
+    # The NLP's functions as compiled C, cached on disk (controllers/cec/compiled.py):
+    # auto (where a C compiler is found and the Hessian is exact) or off (interpreted).
+    # Off by default: on MuJoCo a solve is ~1.5x faster, but a new problem (scenario,
+    # options, model) costs 30-160 s of compile (2 loaded cores); no gain on Euler.
+    codegen: Literal["auto", "off"] = "off"
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -66,6 +72,9 @@ class CecOptions:
         if self.solver not in SOLVERS:
             raise OptionError("solver", f"must be one of {', '.join(SOLVERS)}, "
                               f"got {self.solver!r}")
+        if self.codegen not in CODEGENS:
+            raise OptionError("codegen", f"must be one of {', '.join(CODEGENS)}, "
+                              f"got {self.codegen!r}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
         if not -1 <= self.path_points <= 8:

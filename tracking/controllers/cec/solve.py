@@ -9,9 +9,12 @@ the previous plan shifted (a stop when there is none).
 
 from __future__ import annotations
 
+import time
+
 import casadi as ca
 import numpy as np
 
+from tracking.controllers.cec import compiled
 from tracking.controllers.cec.options import CecOptions
 from tracking.controllers.cec.problem import CecProblem
 from tracking.plants.prediction import EulerModel, PlantModel
@@ -31,11 +34,14 @@ _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Sma
 
 class CecSolvers:
     """The solvers of one problem: the primary one (``solver_name``, ``hessian``) and the
-    cold IPOPT rescue, built on first use."""
+    cold IPOPT rescue, built on first use; on compiled NLP functions where ``codegen``
+    allows (:mod:`.compiled`: ``compiled`` says which, ``build_s`` the time it took)."""
 
     def __init__(self, problem: CecProblem):
         self.problem = pb = problem
         options = pb.options
+        self.libraries: dict[str, str | None] = {}  # plugin -> its compiled library
+        self.build_s = 0.0
         self._gn_hessian: ca.Function | None = None
         if options.hessian == "gauss-newton":
             lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", pb.ng)
@@ -58,6 +64,32 @@ class CecSolvers:
                        if self.solver_name == "ipopt" else self._sqp(options))
         self.last_solver = self.solver
 
+    def _nlpsol(self, name: str, plugin: str, opts: dict) -> ca.Function:
+        """The solver ``plugin`` on the NLP: on the cached compiled library (compiled
+        first if missing) when codegen is on, a compiler is found and the Hessian is
+        exact; else on the symbolic NLP."""
+        start = time.perf_counter()
+        lib = None
+        if self._gn_hessian is None and compiled.enabled(self.problem.options.codegen):
+            lib = compiled.library_path(self.problem, plugin, self.hessian)
+        if lib is not None and lib.exists():
+            solver = ca.nlpsol(name, plugin, str(lib), opts)
+        else:
+            solver = ca.nlpsol(name, plugin, self.problem.nlp, {**opts, "expand": True})
+            if lib is not None and compiled.compile_library(solver, lib):
+                solver = ca.nlpsol(name, plugin, str(lib), opts)
+            else:
+                lib = None
+        self.libraries[plugin] = None if lib is None else str(lib)
+        self.build_s += time.perf_counter() - start
+        return solver
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the primary solver runs on compiled NLP functions."""
+        plugin = "ipopt" if self.solver_name == "ipopt" else "sqpmethod"
+        return self.libraries.get(plugin) is not None
+
     def _hessian_option(self) -> dict:
         """The Gauss-Newton Hessian (the cost's curvature only) for the solver, if chosen."""
         return {} if self._gn_hessian is None else {"hess_lag": self._gn_hessian}
@@ -65,7 +97,7 @@ class CecSolvers:
     def _sqp(self, options: CecOptions) -> ca.Function:
         dual_tol = options.dual_tol if options.dual_tol > 0 else (
             GN_DUAL_TOL if self.hessian == "gauss-newton" else options.tol)
-        return ca.nlpsol("cec_sqp", "sqpmethod", self.problem.nlp, {**self._hessian_option(),
+        return self._nlpsol("cec_sqp", "sqpmethod", {**self._hessian_option(),
             "print_time": False, "print_header": False, "print_iteration": False,
             "print_status": False, "error_on_fail": False, "calc_lam_p": False,
             "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": dual_tol,
@@ -83,9 +115,8 @@ class CecSolvers:
         if warm_start:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
-        return ca.nlpsol("cec_ipopt", "ipopt", self.problem.nlp,
-                         {"print_time": False, "expand": True, "ipopt": ipopt,
-                          **self._hessian_option()})
+        return self._nlpsol("cec_ipopt", "ipopt", {"print_time": False, "ipopt": ipopt,
+                                                   **self._hessian_option()})
 
     @property
     def rescue_solver(self) -> ca.Function:

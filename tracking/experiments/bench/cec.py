@@ -14,8 +14,10 @@ from tracking.core.errors import UserError
 from tracking.core.files import check_outputs, write_json_atomic
 from tracking.experiments.arguments import add_problem_arguments, parse_sets, seed
 from tracking.experiments.run import RunResult, run
-from tracking.plants import make_simulator
+from tracking.plants import make_simulator, plant_scenario
 from tracking.problem.scenario import Scenario, load_scenario
+
+SIMS = ("kinematic", "mujoco")
 
 
 def register(sub) -> None:
@@ -24,8 +26,15 @@ def register(sub) -> None:
         description="Run the report's CEC (a CasADi Opti problem rebuilt and solved with "
         "IPOPT at every step) and the project's CEC (built once, warm-started) on the same "
         "scenario, seed and noise; print median and p99 controller time per step for each "
-        "and their ratio. Timings are wall time of the controller call alone.")
+        "and their ratio; then the project's CEC noise on over seeds 0..N-1 (--seeds), its "
+        "median and p99 over all their steps, tracking_error and collisions. Timings are "
+        "wall time of the controller call alone.")
     add_problem_arguments(p)
+    p.add_argument("--sim", choices=SIMS, default="kinematic",
+                   help="the plant (default: kinematic; mujoco: CEC plans with the "
+                   "identified model)")
+    p.add_argument("--seeds", type=int, default=5, help="noisy runs of the project's CEC, "
+                   "seeds 0..N-1 (default: 5; 0: none)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the motion noise (default: 0)")
     p.add_argument("--noise", action=argparse.BooleanOptionalAction, default=False,
                    help="motion noise (default: off, as in the report's timed runs)")
@@ -45,17 +54,20 @@ def register(sub) -> None:
     q.set_defaults(func=cmd_quality)
 
 
-def _problem(args: argparse.Namespace) -> tuple[Scenario, dict[str, Any]]:
+def _problem(args: argparse.Namespace, sim: str = "kinematic"
+             ) -> tuple[Scenario, dict[str, Any]]:
     scenario_sets, option_sets = parse_sets(args.set)
     unknown = set(option_sets) - {"cec"}
     if unknown:
         raise UserError(f"--set {sorted(unknown)[0]}.*: this benchmark takes scenario values "
                         "and cec.* options only")
-    return load_scenario(args.scenario, scenario_sets), option_sets.get("cec", {})
+    scenario = plant_scenario(sim, load_scenario(args.scenario, scenario_sets))
+    return scenario, option_sets.get("cec", {})
 
 
-def _run(scenario: Scenario, controller, noise: bool, seed: int) -> RunResult:
-    sim = make_simulator("kinematic", scenario, noise=noise)
+def _run(scenario: Scenario, controller, noise: bool, seed: int,
+         sim_name: str = "kinematic") -> RunResult:
+    sim = make_simulator(sim_name, scenario, noise=noise)
     try:
         return run(scenario, sim, controller, seed=seed)
     finally:
@@ -73,15 +85,18 @@ def _figures(result: RunResult) -> dict[str, Any]:
 
 def cmd_speed(args: argparse.Namespace) -> int:
     check_outputs({"--json": args.json}, args.force)
-    scenario, cec_options = _problem(args)
+    if args.seeds < 0:
+        raise UserError(f"--seeds {args.seeds}: must be >= 0")
+    scenario, cec_options = _problem(args, args.sim)
     fast = make_controller("cec", cec_options)
     naive = NaiveCecController(NaiveCecOptions(horizon=fast.options.horizon))
-    print(f"scenario {scenario.name}, {scenario.steps} steps, noise "
+    print(f"scenario {scenario.name} on {args.sim}, {scenario.steps} steps, noise "
           f"{'on' if args.noise else 'off'}, seed {args.seed}, horizon {fast.options.horizon}")
     print("running the report's method (Opti rebuilt every step, IPOPT) ...", flush=True)
-    r_naive = _run(scenario, naive, args.noise, args.seed)
-    print(f"running the project's CEC (solver {fast.options.solver}) ...", flush=True)
-    r_fast = _run(scenario, fast, args.noise, args.seed)
+    r_naive = _run(scenario, naive, args.noise, args.seed, args.sim)
+    print(f"running the project's CEC (solver {fast.options.solver}, codegen "
+          f"{fast.options.codegen}) ...", flush=True)
+    r_fast = _run(scenario, fast, args.noise, args.seed, args.sim)
     tn, tf = r_naive.metrics["step_time_ms"], r_fast.metrics["step_time_ms"]
     ratio = tn["median"] / tf["median"]
     ratio_p99 = tn["p99"] / tf["p99"]
@@ -93,18 +108,42 @@ def cmd_speed(args: argparse.Namespace) -> int:
               f"{m['tracking_error']:16.2f}{m['seed_error']:12.2f}{m['collisions']:12d}"
               f"{m['solver_failures']:10d}")
     print(f"ratio (median): {ratio:.1f}x   ratio (p99): {ratio_p99:.1f}x")
+    noisy = _noisy(scenario, fast, args.seeds, args.sim)
+    if noisy:
+        print(f"project's CEC noise on, seeds 0..{args.seeds - 1}: median "
+              f"{noisy['median_ms']:.3f} ms  p99 {noisy['p99_ms']:.3f} ms (all steps)  "
+              f"tracking_error mean {noisy['tracking_error_mean']:.2f}  collisions "
+              f"{noisy['collisions']}  solver_failures {noisy['solver_failures']}")
     if args.json:
         write_json_atomic(args.json, {
-            "scenario": scenario.name, "steps": scenario.steps, "noise": args.noise,
-            "seed": args.seed, "cec_options": {k: getattr(fast.options, k)
-                                               for k in fast.options.__dataclass_fields__},
+            "scenario": scenario.name, "sim": args.sim, "steps": scenario.steps,
+            "noise": args.noise, "seed": args.seed,
+            "cec_options": {k: getattr(fast.options, k)
+                            for k in fast.options.__dataclass_fields__},
             "naive_ms": tn["median"], "naive_p99_ms": tn["p99"],
             "fast_ms": tf["median"], "fast_p99_ms": tf["p99"],
             "ratio": ratio, "ratio_p99": ratio_p99,
             "naive": _figures(r_naive), "fast": _figures(r_fast),
-            "fast_controller_info": r_fast.controller_info,
+            "fast_controller_info": r_fast.controller_info, "noisy": noisy,
         })
     return 0
+
+
+def _noisy(scenario: Scenario, controller, seeds: int, sim: str) -> dict[str, Any] | None:
+    """The controller noise on over seeds 0..seeds-1: the median and p99 of all their
+    steps' times (so the rare slow steps of one seed show), tracking figures per seed."""
+    if seeds == 0:
+        return None
+    runs = [_run(scenario, controller, True, seed, sim) for seed in range(seeds)]
+    times = np.concatenate([r.step_times_s for r in runs]) * 1e3
+    te = [r.metrics["tracking_error"] for r in runs]
+    return {"seeds": list(range(seeds)), "median_ms": float(np.median(times)),
+            "p99_ms": float(np.percentile(times, 99)),
+            "run_medians_ms": [r.metrics["step_time_ms"]["median"] for r in runs],
+            "run_p99s_ms": [r.metrics["step_time_ms"]["p99"] for r in runs],
+            "tracking_error": te, "tracking_error_mean": float(np.mean(te)),
+            "collisions": [r.metrics["collisions"] for r in runs],
+            "solver_failures": [r.metrics["solver_failures"] for r in runs]}
 
 
 def cmd_quality(args: argparse.Namespace) -> int:

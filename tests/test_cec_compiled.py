@@ -1,0 +1,164 @@
+"""CEC's compiled NLP functions (tracking/controllers/cec/compiled.py): the same solutions
+as the interpreted ones on recorded states, a disk cache keyed by the problem (a changed
+model rebuilds, the same one reuses), the fallback without a compiler, and the benchmark
+on MuJoCo. The identified model's NLP is built at horizon 1 so the compiles stay short;
+they happen once per test session, in a session-wide temporary cache."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+
+import numpy as np
+import pytest
+
+from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compiled
+from tracking.controllers.cec.controller import CecController
+from tracking.core.errors import OptionError
+from tracking.interfaces.cli import main
+from tracking.plants import make_simulator
+from tracking.plants.actuated import ActuatedUnicycle
+from tracking.problem.scenario import load_scenario
+
+# MuJoCo's identified model of models/diffdrive.xml, rounded (the fit's own numbers are
+# not needed: any model with an actuator response gives the RK4 NLP under test).
+MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
+                         tau_max=0.645, k_v=0.0925, g_v=0.995, g_w=0.997, g_wv=0.0216)
+OPTIONS = CecOptions(horizon=1, codegen="auto")
+
+
+@pytest.fixture(scope="session")
+def cache(tmp_path_factory):
+    """A session-wide cache directory with the default problem's library compiled once."""
+    path = tmp_path_factory.mktemp("cec_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(compiled.CACHE_ENV, str(path))
+        mp.delenv(compiled.COMPILER_ENV, raising=False)
+        mp.delenv(compiled.SWITCH_ENV, raising=False)
+        if compiled.find_compiler() is None:
+            pytest.skip("no C compiler on this machine")
+        solvers = CecSolvers(CecProblem(load_scenario("lissajous"), OPTIONS, MODEL))
+        assert solvers.compiled
+        yield path
+
+
+@pytest.fixture
+def in_cache(cache, monkeypatch):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(cache))
+    monkeypatch.delenv(compiled.COMPILER_ENV, raising=False)
+    monkeypatch.delenv(compiled.SWITCH_ENV, raising=False)
+    return cache
+
+
+def _libraries(path):
+    return {p.name: p.stat().st_mtime_ns for p in path.glob("*.so")}
+
+
+def _recorded_calls(scenario, steps=12):
+    """The solver inputs of a noisy closed loop of the interpreted CEC (the kinematic
+    plant moves, CEC plans with the identified model): (w0, p, lam_x0, lam_g0) per call."""
+    ctrl = CecController(dataclasses.replace(OPTIONS, codegen="off"))
+    calls = []
+    sim = make_simulator("kinematic", scenario, noise=True)
+    ctrl.reset(scenario, MODEL)
+    original = ctrl.solvers.call
+
+    def record(w0, p, lam_x0, lam_g0, rescue=False):
+        calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0), rescue))
+        return original(w0, p, lam_x0, lam_g0, rescue)
+
+    ctrl.solvers.call = record
+    state = sim.reset(3)
+    for k in range(steps):
+        u = ctrl.act(k, state)
+        state = sim.step(u)
+        ctrl.applied(u)
+    sim.close()
+    assert not ctrl.solvers.compiled
+    return calls
+
+
+def test_compiled_and_interpreted_solutions_agree_on_recorded_states(in_cache):
+    scenario = load_scenario("lissajous")
+    calls = _recorded_calls(scenario)
+    fast = CecSolvers(CecProblem(scenario, OPTIONS, MODEL))
+    slow = CecSolvers(CecProblem(scenario, dataclasses.replace(OPTIONS, codegen="off"), MODEL))
+    assert fast.compiled and not slow.compiled
+    for w0, p, lx, lg, rescue in calls:
+        w_fast = fast.call(w0, p, lx, lg, rescue)[0]
+        w_slow = slow.call(w0, p, lx, lg, rescue)[0]
+        assert np.allclose(w_fast, w_slow, atol=10 * OPTIONS.tol, rtol=0)
+        assert fast.last_solver.stats()["success"] == slow.last_solver.stats()["success"]
+    moved = [c for c in calls if np.ptp(c[1][:3]) > 0]
+    assert len(moved) >= 10  # the states really changed along the run
+
+
+def test_the_same_problem_loads_the_cached_library_without_compiling(in_cache):
+    before = _libraries(in_cache)
+    solvers = CecSolvers(CecProblem(load_scenario("lissajous"), OPTIONS, MODEL))
+    _ = solvers.rescue_solver  # IPOPT again: the same library
+    assert solvers.compiled and set(solvers.libraries.values()) <= {
+        str(in_cache / name) for name in before}
+    assert _libraries(in_cache) == before  # no new file, none rewritten
+
+
+def test_a_changed_model_parameter_compiles_a_new_library(in_cache):
+    before = _libraries(in_cache)
+    changed = dataclasses.replace(MODEL, J_sigma=MODEL.J_sigma * 1.5)
+    solvers = CecSolvers(CecProblem(load_scenario("lissajous"), OPTIONS, changed))
+    after = _libraries(in_cache)
+    assert solvers.compiled
+    new = set(after) - set(before)
+    assert len(new) == 1 and solvers.libraries["ipopt"] == str(in_cache / new.pop())
+    assert {k: after[k] for k in before} == before  # the old entry is kept as it was
+
+
+def test_no_compiler_falls_back_to_interpreted_functions_and_says_so_once(
+        in_cache, monkeypatch, caplog):
+    monkeypatch.setenv(compiled.COMPILER_ENV, "no-such-compiler-xyz")
+    monkeypatch.setattr(compiled, "_warned", set())
+    before = _libraries(in_cache)
+    scenario = load_scenario("lissajous")
+    with caplog.at_level(logging.WARNING, logger="tracking"):
+        first = CecSolvers(CecProblem(scenario, OPTIONS, MODEL))
+        second = CecSolvers(CecProblem(scenario, dataclasses.replace(OPTIONS, horizon=2),
+                                       MODEL))
+    assert not first.compiled and not second.compiled
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "no C compiler found" in warnings[0].getMessage()
+    assert "no-such-compiler-xyz" in warnings[0].getMessage()
+    assert _libraries(in_cache) == before
+    ctrl = CecController(OPTIONS)  # and the controller runs on the fallback
+    ctrl.reset(scenario, MODEL)
+    u = ctrl.act(0, scenario.reference.sample(np.arange(1))[0])
+    assert np.all(np.isfinite(u)) and not ctrl.info()["compiled"]
+    assert ctrl.solving.rescues == 0 and ctrl.solver_failures == 0
+
+
+def test_codegen_off_compiles_nothing(in_cache):
+    before = _libraries(in_cache)
+    options = dataclasses.replace(OPTIONS, horizon=2, codegen="off")
+    solvers = CecSolvers(CecProblem(load_scenario("lissajous"), options, MODEL))
+    assert not solvers.compiled and _libraries(in_cache) == before
+
+
+def test_codegen_option_is_checked():
+    with pytest.raises(OptionError, match="codegen"):
+        CecOptions(codegen="fast")
+
+
+def test_bench_cec_runs_on_mujoco_with_noisy_seeds(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    code = main(["bench", "cec", "--sim", "mujoco", "--seeds", "2", "--set",
+                 "time.duration=2", "--set", "cec.horizon=2", "--set", "cec.codegen=off",
+                 "--json", str(out)])
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data["sim"] == "mujoco" and data["steps"] == 4
+    assert data["fast_controller_info"]["model"]["name"] == "identified"
+    noisy = data["noisy"]
+    assert noisy["seeds"] == [0, 1] and len(noisy["tracking_error"]) == 2
+    assert 0 < noisy["median_ms"] <= noisy["p99_ms"]
+    assert noisy["collisions"] == [0, 0]
+    assert "noise on, seeds 0..1" in capsys.readouterr().out
