@@ -60,7 +60,7 @@ def test_set_overrides_reach_the_scenario_and_the_controller(cli, tmp_path):
     (("--set", "baseline.k_v=-1"), "baseline.k_v: must be >= 0"),
     (("--set", "nothing.here=1"), "unknown key"),
     (("--set", "novalue"), "expected KEY=VALUE"),
-    (("--controller", "magic"), "invalid choice"),
+    (("--controller", "magic"), "unknown controller 'magic' (installed: baseline, cec, gpi"),
     (("--plot", "out.txt"), ".png, .pdf or .svg"),
     (("--seed", "-1"), "--seed: must be >= 0"),
     (("--set", "baseline.k_w=nan"), "baseline.k_w: must be a finite number"),

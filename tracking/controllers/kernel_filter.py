@@ -40,6 +40,7 @@ from tracking.controllers.kernel import (
     model_error,
     prev_cell,
 )
+from tracking.controllers.plugins import check_control
 from tracking.controllers.safety import ClearanceCheck, SafetyOptions, swept
 from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
@@ -140,7 +141,11 @@ class KernelFilter(Controller):
         self.inner.applied(u)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        nominal = np.asarray(self.inner.act(k, state), dtype=float)
+        # the wrapped controller's control is checked before it is filtered (a plugin's
+        # NaN or wrong shape is one line naming it, not an error inside the filter)
+        robot = self.scenario.robot
+        nominal = check_control(self.inner.name, k, self.inner.act(k, state),
+                                robot.u_min, robot.u_max)
         return self.filter(np.asarray(state, dtype=float), nominal, k)
 
     def _successors(self, state: np.ndarray, U: np.ndarray):

@@ -45,6 +45,7 @@ import numpy as np
 
 from tracking.controllers.base import Controller
 from tracking.controllers.clearance import BLIND_MARGIN, ClearancePolicy
+from tracking.controllers.plugins import check_control
 from tracking.core.errors import OptionError
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import wrap_angle
@@ -301,7 +302,11 @@ class SafetyFilter(Controller):
             self.inner.solver_failures = value
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        nominal = np.asarray(self.inner.act(k, state), dtype=float)
+        # the wrapped controller's control is checked before it is filtered (a plugin's
+        # NaN or wrong shape is one line naming it, not an error inside the filter)
+        robot = self.scenario.robot
+        nominal = check_control(self.inner.name, k, self.inner.act(k, state),
+                                robot.u_min, robot.u_max)
         return self.filter(np.asarray(state, dtype=float), nominal)
 
     def applied(self, u: np.ndarray) -> None:

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from tracking.controllers import plugins
 from tracking.controllers.base import Controller
 from tracking.plants.base import Simulator
 from tracking.problem.metrics import compute_metrics
@@ -91,13 +92,12 @@ class RunResult:
         ])
 
 
-def check_control(controller: Controller, k: int, u: np.ndarray, u_min: np.ndarray,
-                  u_max: np.ndarray) -> None:
-    """Refuse a control that is not 2 finite numbers within the ranges (a controller bug)."""
-    if u.shape != (2,) or not np.all(np.isfinite(u)) or np.any(u < u_min - 1e-9) \
-            or np.any(u > u_max + 1e-9):
-        raise RuntimeError(f"controller {controller.name} returned {u!r} at step {k}: "
-                           f"not a finite control within [{u_min}, {u_max}]")
+def check_control(controller: Controller, k: int, u: Any, u_min: np.ndarray,
+                  u_max: np.ndarray) -> np.ndarray:
+    """``u`` as 2 finite numbers within the ranges; anything else (a controller's bug, a
+    plugin's most often) is a :class:`~tracking.controllers.plugins.ControlError`, one
+    line naming the controller, the step and the reason."""
+    return plugins.check_control(controller.name, k, u, u_min, u_max)
 
 
 def check_plant(scenario: Scenario, simulator: Simulator) -> None:
@@ -151,9 +151,9 @@ def run(
     states[0] = state
     for k in _steps(K, progress, f"{controller.name}/{simulator.name}"):
         t0 = time.perf_counter()
-        u = np.asarray(controller.act(k, state.copy()), dtype=float)
+        u = controller.act(k, state.copy())
         times[k] = time.perf_counter() - t0
-        check_control(controller, k, u, u_min, u_max)
+        u = check_control(controller, k, u, u_min, u_max)
         if record_plans:
             plan = controller.plan()
             plans.append(None if plan is None else np.array(plan))

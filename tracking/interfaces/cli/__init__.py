@@ -14,6 +14,7 @@ from tracking.core.errors import UserError
 COMMANDS: list[str] = [
     "tracking.interfaces.cli.run",
     "tracking.interfaces.cli.compare",
+    "tracking.interfaces.cli.controllers",
     "tracking.interfaces.cli.sweep",
     "tracking.interfaces.cli.gpi",
     "tracking.interfaces.cli.identify",

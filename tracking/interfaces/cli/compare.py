@@ -8,7 +8,7 @@ import sys
 
 from tqdm import tqdm
 
-from tracking.controllers import controller_class, make_controller
+from tracking.controllers import controller_class, controller_name, make_controller
 from tracking.core.errors import UserError
 from tracking.core.files import STDOUT, atomic_output, check_outputs, write_json_atomic
 from tracking.experiments.arguments import (
@@ -77,7 +77,7 @@ def controller_names(text: str) -> list[str]:
         except UserError as exc:
             reason = str(exc).removeprefix("--controller: ")
             raise UserError(f"--controllers {name}: {reason}") from None
-    return names
+    return [controller_name(name) for name in names]  # module:Class -> its class's name
 
 
 def _check_outputs(args: argparse.Namespace) -> None:

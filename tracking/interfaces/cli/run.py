@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from tracking.controllers import CONTROLLERS, make_controller
+from tracking.controllers import controller_name, make_controller
 from tracking.controllers.gpi.policy_file import PolicyMismatch
 from tracking.core.errors import UserError
 from tracking.core.files import STDOUT, check_outputs, write_json_atomic
@@ -29,8 +29,9 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="run one tracking experiment and report its metrics",
                        description="Run one controller on one simulator and scenario; print a "
                        "summary and optionally write the result JSON and a plot.")
-    p.add_argument("--controller", default="baseline", choices=sorted(CONTROLLERS),
-                   help="the controller (default: baseline)")
+    p.add_argument("--controller", default="baseline", metavar="NAME|MODULE:CLASS",
+                   help="the controller: baseline, cec, gpi, an installed plugin (see "
+                   "`tracking controllers`) or an importable module:Class (default: baseline)")
     p.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="the plant (default: kinematic)")
     add_problem_arguments(p)
@@ -93,7 +94,7 @@ def _policy_option(args: argparse.Namespace, option_sets: dict) -> None:
     """``--policy FILE`` as ``--set gpi.policy=FILE``, for GPI only."""
     if args.policy is None:
         return
-    if args.controller != "gpi":
+    if controller_name(args.controller) != "gpi":
         raise UserError("--policy: only for --controller gpi")
     if option_sets.get("gpi", {}).get("policy", args.policy) != args.policy:
         raise UserError("--policy and --set gpi.policy name different files: give one")
@@ -126,17 +127,17 @@ def simulate(args: argparse.Namespace, scenario, controller, simulator,
 
 def cmd_run(args: argparse.Namespace) -> int:
     check_output_names(args)
+    name = controller_name(args.controller)  # a module:Class gets its --set namespace here
     scenario_sets, option_sets = parse_sets(args.set)
     check_option_sets(option_sets)
-    warn_unused("run", option_sets, {args.controller, args.sim, "safety"}
+    warn_unused("run", option_sets, {name, args.sim, "safety"}
                 | ({"video"} if args.video else set()),
                 f"--controller {args.controller} --sim {args.sim}"
                 + ("" if args.video else ", no --video"))
     video = video_options(args, option_sets)
     scenario, warnings = problem(args, scenario_sets)
     _policy_option(args, option_sets)
-    controller = make_controller(args.controller, option_sets.get(args.controller),
-                                 option_sets.get("safety"))
+    controller = make_controller(name, option_sets.get(name), option_sets.get("safety"))
     simulator = make_simulator(args.sim, scenario, noise=args.noise,
                                options=option_sets.get(args.sim))
     result = simulate(args, scenario, controller, simulator, video, show_progress(args))

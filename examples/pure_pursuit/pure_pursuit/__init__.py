@@ -1,0 +1,1 @@
+"""A pure-pursuit controller for ``tracking``, installed as a plugin (docs/extending.md)."""
