@@ -66,7 +66,7 @@ def test_bench_safety_generates_its_scenarios_on_request(cli):
 
 @pytest.mark.parametrize("args, words", [
     (["--scenarios", "no-such-dir"], "--scenarios no-such-dir: not a folder"),
-    (["--controllers", "pid"], "--controllers: unknown name 'pid'"),
+    (["--controllers", "pid"], "--controllers pid: unknown controller 'pid'"),
     (["--set", "safety.decay=2"], "safety.decay: must be in (0, 1]"),
     (["--set", "time.duration=-1"], "time.duration: must be > 0"),
 ])

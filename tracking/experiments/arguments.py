@@ -9,8 +9,9 @@ import logging
 from typing import Any
 
 from tracking.core.errors import UserError
-
-SCENARIO_TABLES = {"name", "time", "robot", "noise", "reference", "arena", "cost"}
+from tracking.experiments import registry
+from tracking.experiments.registry import SCENARIO_TABLES
+from tracking.problem.scenario import parse_value
 
 
 def add_problem_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,18 +25,13 @@ def add_problem_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def option_namespaces() -> set[str]:
-    """Namespaces ``--set`` accepts besides the scenario's tables."""
-    from tracking.controllers import CONTROLLERS
-    from tracking.plants import SIMULATORS
-
-    return set(CONTROLLERS) | set(SIMULATORS) | {"video", "safety"}
+    """Namespaces ``--set`` accepts besides the scenario's tables (:mod:`.registry`)."""
+    return registry.namespaces()
 
 
 def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """Split ``--set KEY=VALUE`` items into scenario overrides (dotted keys) and options
     by namespace (``{"cec": {"horizon": 15}}``)."""
-    from tracking.problem.scenario import parse_value
-
     scenario: dict[str, Any] = {}
     options: dict[str, dict[str, Any]] = {}
     namespaces = option_namespaces()
@@ -59,8 +55,6 @@ def parse_sets(items: list[str] | None) -> tuple[dict[str, Any], dict[str, dict[
 def set_pairs(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
     """``--set KEY=VALUE`` items as (key, value) pairs in their order, checked as
     :func:`parse_sets` checks them."""
-    from tracking.problem.scenario import parse_value
-
     parse_sets(items)
     return tuple((key.strip(), parse_value(text.strip()))
                  for key, _, text in (item.partition("=") for item in items or []))
@@ -69,23 +63,8 @@ def set_pairs(items: list[str] | None) -> tuple[tuple[str, Any], ...]:
 def check_option_sets(option_sets: dict[str, dict[str, Any]]) -> None:
     """Validate the ``--set`` options of every namespace given, used by this run or not, so
     a typo in ``cec.horizn`` is an error even when the run is the baseline's."""
-    from tracking.controllers import CONTROLLERS, controller_class
-    from tracking.core.options import build_options
-    from tracking.plants import SIMULATORS, simulator_class
-
     for ns, values in option_sets.items():
-        if ns in CONTROLLERS:
-            build_options(controller_class(ns).Options, ns, values)
-        elif ns in SIMULATORS:
-            build_options(simulator_class(ns).Options, ns, values)
-        elif ns == "video":
-            from tracking.output.render import VideoOptions
-
-            build_options(VideoOptions, ns, values)
-        elif ns == "safety":
-            from tracking.controllers.safety import SafetyOptions
-
-            build_options(SafetyOptions, ns, values)
+        registry.build(ns, values)
 
 
 def warn_unused(command: str, option_sets: dict[str, dict[str, Any]], used: set[str],

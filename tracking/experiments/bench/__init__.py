@@ -6,7 +6,28 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import tempfile
 from pathlib import Path
+
+from tqdm import tqdm
+
+from tracking.controllers import parse_controllers
+from tracking.core.errors import UserError
+from tracking.core.files import check_outputs, write_json_atomic
+from tracking.experiments.arguments import set_pairs
+from tracking.experiments.bench.safety import (
+    REGRESSION_SET,
+    SafetyBench,
+    markdown_table,
+    result_json,
+    run_tasks,
+    scenario_files,
+    summarize,
+)
+from tracking.experiments.sweep import parse_names, parse_seeds
+from tracking.plants import SIMULATORS
+from tracking.problem.generate import generate
 
 BENCHES: list[str] = [
     "tracking.experiments.bench.cec",
@@ -56,55 +77,28 @@ def register_safety(sub) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
     p.add_argument("--address", default=None, help="a Ray cluster's address (--backend ray)")
+    p.add_argument("--max-retries", type=int, default=2, metavar="N",
+                   help="runs again a run whose worker process died, up to N times; then "
+                   "it is a failed run naming the cause (default: 2)")
     p.add_argument("--json", metavar="PATH", help="write the figures here")
     p.add_argument("--force", action="store_true", help="overwrite --json")
     p.set_defaults(func=cmd_safety)
 
 
 def cmd_safety(args: argparse.Namespace) -> int:
-    import os
-    import tempfile
-
-    from tracking.controllers import CONTROLLERS
-    from tracking.core.errors import UserError
-    from tracking.core.files import check_outputs, write_json_atomic
-    from tracking.experiments.arguments import set_pairs
-    from tracking.experiments.bench.safety import (
-        REGRESSION_SET,
-        SafetyBench,
-        markdown_table,
-        result_json,
-        run_tasks,
-        scenario_files,
-        summarize,
-    )
-    from tracking.experiments.sweep import parse_names, parse_seeds
-    from tracking.plants import SIMULATORS
-
     check_outputs({"--json": args.json}, args.force)
     if args.workers is not None and args.workers < 1:
         raise UserError("--workers must be >= 1")
+    if args.max_retries < 0:
+        raise UserError(f"--max-retries {args.max_retries}: must be >= 0")
+    controllers = parse_controllers(args.controllers)  # plugins' namespaces known from here
     fixed = set_pairs(args.set)  # the keys' namespaces are checked here, their values below
     filters = {"off": (False,), "on": (True,), "both": (False, True)}[args.filter]
     with tempfile.TemporaryDirectory() as tmp:
-        if args.generate is not None:
-            if not 1 <= args.generate <= 10_000:
-                raise UserError("--generate must be between 1 and 10000")
-            from tracking.problem.generate import generate
-
-            for g in generate(args.generate, args.generate_seed):
-                if g.csv is not None:
-                    (Path(tmp) / f"{g.name}.csv").write_text(g.csv)
-                (Path(tmp) / f"{g.name}.toml").write_text(g.toml)
-            scenarios = scenario_files(tmp)
-            where = f"{args.generate} generated (seed {args.generate_seed})"
-        else:
-            folder = args.scenarios or REGRESSION_SET
-            scenarios = scenario_files(folder)
-            where = f"{len(scenarios)} from {args.scenarios or 'the regression set'}"
+        scenarios, where = _scenarios(args, Path(tmp))
         bench = SafetyBench(
             scenarios=tuple(scenarios),
-            controllers=parse_names(args.controllers, CONTROLLERS, "--controllers"),
+            controllers=controllers,
             sims=parse_names(args.sims, SIMULATORS, "--sims"), seeds=parse_seeds(args.seeds),
             filters=filters, fixed=fixed)
         bench.validate()
@@ -112,14 +106,13 @@ def cmd_safety(args: argparse.Namespace) -> int:
         print(f"bench safety: {where} scenarios x {len(bench.controllers)} controllers x "
               f"{len(bench.sims)} plants x filter {args.filter} x {len(bench.seeds)} seeds "
               f"= {len(tasks)} runs, backend {args.backend}", flush=True)
-        from tqdm import tqdm
-
         bar = tqdm(total=len(tasks), unit="run", desc="bench safety", leave=False,
                    disable=None)
         try:
             rows = run_tasks(tasks, backend=args.backend,
                              workers=args.workers or os.cpu_count() or 1,
-                             address=args.address, on_row=lambda _: bar.update(1))
+                             address=args.address, on_row=lambda _: bar.update(1),
+                             max_retries=args.max_retries)
         finally:
             bar.close()
     summary = summarize(rows)
@@ -132,3 +125,17 @@ def cmd_safety(args: argparse.Namespace) -> int:
         write_json_atomic(args.json, result_json(bench, summary, rows))
     return 0
 
+
+def _scenarios(args: argparse.Namespace, tmp: Path) -> tuple[list[str], str]:
+    """The scenario files to run (generated into ``tmp`` with ``--generate``) and how to
+    name them in the header line."""
+    if args.generate is None:
+        scenarios = scenario_files(args.scenarios or REGRESSION_SET)
+        return scenarios, f"{len(scenarios)} from {args.scenarios or 'the regression set'}"
+    if not 1 <= args.generate <= 10_000:
+        raise UserError("--generate must be between 1 and 10000")
+    for g in generate(args.generate, args.generate_seed):
+        if g.csv is not None:
+            (tmp / f"{g.name}.csv").write_text(g.csv)
+        (tmp / f"{g.name}.toml").write_text(g.toml)
+    return scenario_files(tmp), f"{args.generate} generated (seed {args.generate_seed})"

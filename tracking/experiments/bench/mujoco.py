@@ -10,7 +10,15 @@ from pathlib import Path
 
 import numpy as np
 
+from tracking.controllers import make_controller
+from tracking.core.errors import UserError
 from tracking.core.files import check_outputs, write_json_atomic
+from tracking.experiments.run import run
+from tracking.plants import plant_scenario
+from tracking.problem.scenario import load_scenario
+
+# MuJoCo and the renderer are imported when this benchmark runs, not when `tracking`
+# builds its parser: a GL backend that cannot load fails this command only, in one line.
 
 
 def register(sub) -> None:
@@ -29,51 +37,18 @@ def register(sub) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from tracking.controllers import make_controller
-    from tracking.core.errors import UserError
-    from tracking.experiments.run import run
-    from tracking.output.render import VideoOptions, VideoRecorder
-    from tracking.plants import plant_scenario
-    from tracking.plants._mujoco import mujoco
-    from tracking.plants.mujoco_sim import MujocoSimulator
-    from tracking.problem.scenario import load_scenario
+    from tracking.output.render import VideoOptions
 
     check_outputs({"--json": args.json}, args.force)
     if args.episodes < 1 or args.frames < 2:
         raise UserError("--episodes must be >= 1 and --frames >= 2")
     scenario = plant_scenario("mujoco", load_scenario(args.scenario))
     duration = scenario.steps * scenario.dt
-
-    walls = []
-    for seed in range(args.episodes):
-        sim = MujocoSimulator(scenario, noise=True)
-        result = run(scenario, sim, make_controller("baseline"), seed=seed)
-        walls.append(result.wall_time_s)
-        sim.close()
-    wall = float(np.median(walls))
+    wall = episode_wall(scenario, args.episodes)
     rtf = duration / wall
     physics_ms = wall / scenario.steps * 1e3
-
     options = VideoOptions(width=args.width, height=args.height)
-    sim = MujocoSimulator(scenario, noise=True)
-    sim.reset(0)
-    with tempfile.TemporaryDirectory() as tmp:
-        with VideoRecorder(Path(tmp) / "bench.mp4", scenario, options, model=sim.model) as rec:
-            rec.frame(sim.data, 0.0)  # warm up: context, encoder
-            poses = []
-            for _ in range(args.frames):
-                sim.step(np.array([0.5, 0.3]))
-                poses.append(sim.data.qpos.copy())
-            frame_s = []
-            t0 = time.perf_counter()
-            for i, q in enumerate(poses):
-                sim.data.qpos[:] = q
-                mujoco.mj_kinematics(sim.model, sim.data)
-                t1 = time.perf_counter()
-                rec.frame(sim.data, (i + 1) * scenario.dt)
-                frame_s.append(time.perf_counter() - t1)
-            rec.finish()
-            fps_overall = args.frames / (time.perf_counter() - t0)
+    frame_s, fps_overall = render_times(scenario, options, args.frames)
     fps = 1.0 / float(np.median(frame_s))
 
     figures = {
@@ -94,3 +69,47 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         write_json_atomic(args.json, figures)
     return 0
+
+
+def episode_wall(scenario, episodes: int) -> float:
+    """The median wall time of ``episodes`` baseline episodes on MuJoCo, no rendering."""
+    from tracking.plants.mujoco_sim import MujocoSimulator
+
+    walls = []
+    for seed in range(episodes):
+        sim = MujocoSimulator(scenario, noise=True)
+        result = run(scenario, sim, make_controller("baseline"), seed=seed)
+        walls.append(result.wall_time_s)
+        sim.close()
+    return float(np.median(walls))
+
+
+def render_times(scenario, options, frames: int) -> tuple[list[float], float]:
+    """Seconds to render and encode each of ``frames`` recorded poses (``options``: the
+    :class:`~tracking.output.render.VideoOptions`), and the frames per second over all of
+    them (posing included)."""
+    from tracking.output.render import VideoRecorder
+    from tracking.plants._mujoco import mujoco
+    from tracking.plants.mujoco_sim import MujocoSimulator
+
+    sim = MujocoSimulator(scenario, noise=True)
+    sim.reset(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        with VideoRecorder(Path(tmp) / "bench.mp4", scenario, options, model=sim.model) as rec:
+            rec.frame(sim.data, 0.0)  # warm up: context, encoder
+            poses = []
+            for _ in range(frames):
+                sim.step(np.array([0.5, 0.3]))
+                poses.append(sim.data.qpos.copy())
+            frame_s = []
+            t0 = time.perf_counter()
+            for i, q in enumerate(poses):
+                sim.data.qpos[:] = q
+                mujoco.mj_kinematics(sim.model, sim.data)
+                t1 = time.perf_counter()
+                rec.frame(sim.data, (i + 1) * scenario.dt)
+                frame_s.append(time.perf_counter() - t1)
+            rec.finish()
+            fps_overall = frames / (time.perf_counter() - t0)
+    sim.close()
+    return frame_s, fps_overall

@@ -14,6 +14,7 @@ of ``tracking scenarios generate --seed 11``). The command line lives in
 from __future__ import annotations
 
 import itertools
+import json
 import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -21,7 +22,11 @@ from pathlib import Path
 from typing import Any
 
 from tracking.core.errors import UserError
+from tracking.experiments.arguments import check_option_sets, parse_sets
+from tracking.experiments.executor import Executor
+from tracking.experiments.sweep import execute
 from tracking.experiments.sweep.spec import Task
+from tracking.problem.scenario import load_scenario
 
 REGRESSION_SET = Path(__file__).resolve().parents[2] / "scenarios" / "generated"
 
@@ -60,69 +65,34 @@ class SafetyBench:
     def validate(self) -> None:
         """Load every scenario with the fixed overrides and check the options before any
         run, so a typo is one error now, not a column of failed rows."""
-        from tracking.controllers import controller_class
-        from tracking.controllers.safety import SafetyOptions
-        from tracking.core.options import build_options
-        from tracking.plants import simulator_class
-        from tracking.problem.scenario import load_scenario
-
         scenario_sets, option_sets = split_sets(self.fixed)
         for path in self.scenarios:
             load_scenario(path, scenario_sets)
-        for ns, values in option_sets.items():
-            if ns == "safety":
-                build_options(SafetyOptions, ns, values)
-            elif ns in self.controllers:
-                build_options(controller_class(ns).Options, ns, values)
-            elif ns in self.sims:
-                build_options(simulator_class(ns).Options, ns, values)
+        check_option_sets(option_sets)
 
 
 def split_sets(fixed: Sequence[tuple[str, Any]]) -> tuple[dict[str, Any], dict[str, dict]]:
     """Fixed ``--set`` pairs split into scenario overrides and options by namespace."""
-    scenario_tables = {"name", "time", "robot", "noise", "reference", "arena", "cost"}
-    scenario: dict[str, Any] = {}
-    options: dict[str, dict[str, Any]] = {}
-    for key, value in fixed:
-        top, _, rest = key.partition(".")
-        if top in scenario_tables:
-            scenario[key] = value
-        else:
-            options.setdefault(top, {})[rest] = value
-    return scenario, options
+    return parse_sets([f"{k}={json.dumps(v)}" for k, v in fixed])
 
 
 def run_tasks(tasks: Sequence[Task], *, backend: str = "local", workers: int = 1,
               address: str | None = None,
-              on_row: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """Run ``tasks`` on the sweep engine's backend; the rows, in task order.
-
-    GPI solves one policy per scenario (cached on disk): one GPI run per scenario goes
-    first, so parallel workers do not solve the same policy side by side."""
-    from tracking.experiments.sweep.execute import run_local, run_ray
-
+              on_row: Callable[[dict[str, Any]], None] | None = None,
+              max_retries: int = 2) -> list[dict[str, Any]]:
+    """Run ``tasks`` on the :class:`~tracking.experiments.executor.Executor`; the rows, in
+    task order. GPI's policies are solved first, one task per policy (the scenario as
+    each plant realises it), so parallel workers never solve one side by side."""
     rows: dict[str, dict[str, Any]] = {}
 
     def keep(row: dict[str, Any]) -> None:
-        rows[row["task_id"]] = row
-        if on_row is not None:
-            on_row(row)
+        if row["task_id"] not in rows:
+            rows[row["task_id"]] = row
+            if on_row is not None:
+                on_row(row)
 
-    first, seen = [], set()
-    for t in tasks:
-        if t.controller == "gpi" and t.scenario not in seen:
-            seen.add(t.scenario)
-            first.append(t)
-    rest = [t for t in tasks if t not in first]
-    for batch in (first, rest):
-        if not batch:
-            continue
-        if backend == "local":
-            run_local(batch, workers, keep)
-        elif backend == "ray":
-            run_ray(batch, workers, address, keep)
-        else:
-            raise UserError(f"--backend: unknown backend {backend!r} (local, ray)")
+    with Executor(backend, workers, address, max_retries) as executor:
+        execute.run_tasks(executor, tasks, keep)
     return [rows[t.task_id] for t in tasks]
 
 

@@ -6,7 +6,10 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tracking.core.errors import UserError
+from tracking.experiments.sweep.execute import METRIC_COLUMNS
 from tracking.experiments.sweep.store import aggregate, read_rows
 
 TABLE_METRICS = [
@@ -92,17 +95,24 @@ def legend_label(series: str, keys: list[str], values: list[Any]) -> str:
     return f"{series} ({', '.join(pairs)})"
 
 
-def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
-                 force: bool = False) -> Path:
-    """Write ``SWEEP_DIR/report/report.md`` and its figures; return the Markdown path."""
+def _pyplot():
+    """pyplot on the Agg backend (files only), chosen when a report is drawn, not when
+    this module is imported."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    from tracking.experiments.sweep.execute import METRIC_COLUMNS
+    return plt
 
+
+def _series(rec: dict[str, Any]) -> str:
+    return f"{rec['controller']} / {rec['sim']}"
+
+
+def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
+                 force: bool = False) -> Path:
+    """Write ``SWEEP_DIR/report/report.md`` and its figures; return the Markdown path."""
     if metric not in METRIC_COLUMNS:
         raise UserError(f"--metric {metric}: unknown (choose from {', '.join(METRIC_COLUMNS)})")
     spec, rows = load_sweep(sweep_dir)
@@ -113,61 +123,10 @@ def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
         raise UserError(f"{md_path}: exists (pass --force to overwrite)")
     out.mkdir(parents=True, exist_ok=True)
     agg = aggregate(rows, keys)
+    figures = [key_figure(agg, keys, key, metric, out) for key in keys]
+    if len({_series(r) for r in agg}) > 1 or not keys:
+        figures.append(series_figure(agg, metric, out))
     failed = sum(r.get("status") != "ok" for r in rows)
-
-    figures = []
-    series_of = lambda rec: f"{rec['controller']} / {rec['sim']}"  # noqa: E731
-    for key in keys:
-        values = [v for v in dict.fromkeys(json.dumps(r[key]) for r in agg)]
-        numeric = all(isinstance(json.loads(v), int | float) for v in values)
-        fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
-        for series in dict.fromkeys(series_of(r) for r in agg):
-            others = [k for k in keys if k != key]
-            groups: dict[str, list[dict[str, Any]]] = {}
-            for rec in agg:
-                if series_of(rec) == series:
-                    groups.setdefault(json.dumps([rec[k] for k in others]), []).append(rec)
-            for other, recs in groups.items():
-                xs = [json.loads(json.dumps(r[key])) for r in recs]
-                x = np.array(xs, float) if numeric else np.arange(len(xs))
-                mean = np.array([_value(r["metrics"][metric], "mean", np.nan) for r in recs])
-                ci = np.array([_value(r["metrics"][metric], "ci95", 0.0) for r in recs])
-                order = np.argsort(x)
-                label = legend_label(series, others, json.loads(other))
-                line, = ax.plot(x[order], mean[order], "o-", label=label)
-                ax.fill_between(x[order], (mean - ci)[order], (mean + ci)[order],
-                                color=line.get_color(), alpha=0.2)
-                if not numeric:
-                    ax.set_xticks(x, [str(v) for v in xs])
-        ax.set_xlabel(key)
-        ax.set_ylabel(f"{metric} (mean, 95% CI)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        name = f"{metric}_vs_{key}.png"
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        figures.append((f"{metric} against {key}", name))
-
-    series_list = list(dict.fromkeys(series_of(r) for r in agg))
-    if len(series_list) > 1 or not keys:
-        fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
-        labels, means, cis = [], [], []
-        for series in series_list:
-            recs = [r for r in agg if series_of(r) == series]
-            best = best_record(recs, metric)
-            labels.append(series + ("" if len(recs) == 1 else "\n(best setting)"))
-            means.append(_value(best["metrics"][metric], "mean", np.nan))
-            cis.append(_value(best["metrics"][metric], "ci95", 0.0))
-        ax.bar(range(len(labels)), means, yerr=cis, capsize=6,
-               color=plt.cm.tab10(np.arange(len(labels)) % 10))
-        ax.set_xticks(range(len(labels)), labels, fontsize=8)
-        ax.set_ylabel(f"{metric} (mean, 95% CI)")
-        ax.grid(alpha=0.3, axis="y")
-        name = f"{metric}_by_controller.png"
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        figures.append((f"{metric} by controller and simulator", name))
-
     seeds = spec["seeds"]
     lines = [
         f"# Sweep report: {spec['scenario']}",
@@ -184,3 +143,62 @@ def write_report(sweep_dir: str | Path, metric: str = "tracking_error",
         lines += [f"![{title}]({name})", ""]
     md_path.write_text("\n".join(lines), encoding="utf-8")
     return md_path
+
+
+def key_figure(agg: list[dict[str, Any]], keys: list[str], key: str, metric: str,
+               out: Path) -> tuple[str, str]:
+    """``metric`` against swept ``key``: a line per series and setting of the other keys,
+    its 95 % CI shaded; written to ``out``. Returns (title, file name)."""
+    values = [v for v in dict.fromkeys(json.dumps(r[key]) for r in agg)]
+    numeric = all(isinstance(json.loads(v), int | float) for v in values)
+    others = [k for k in keys if k != key]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    for series in dict.fromkeys(_series(r) for r in agg):
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for rec in agg:
+            if _series(rec) == series:
+                groups.setdefault(json.dumps([rec[k] for k in others]), []).append(rec)
+        for other, recs in groups.items():
+            xs = [json.loads(json.dumps(r[key])) for r in recs]
+            x = np.array(xs, float) if numeric else np.arange(len(xs))
+            mean = np.array([_value(r["metrics"][metric], "mean", np.nan) for r in recs])
+            ci = np.array([_value(r["metrics"][metric], "ci95", 0.0) for r in recs])
+            order = np.argsort(x)
+            label = legend_label(series, others, json.loads(other))
+            line, = ax.plot(x[order], mean[order], "o-", label=label)
+            ax.fill_between(x[order], (mean - ci)[order], (mean + ci)[order],
+                            color=line.get_color(), alpha=0.2)
+            if not numeric:
+                ax.set_xticks(x, [str(v) for v in xs])
+    ax.set_xlabel(key)
+    ax.set_ylabel(f"{metric} (mean, 95% CI)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    name = f"{metric}_vs_{key}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return f"{metric} against {key}", name
+
+
+def series_figure(agg: list[dict[str, Any]], metric: str, out: Path) -> tuple[str, str]:
+    """A bar per series (controller / simulator) at its best setting of ``metric``;
+    written to ``out``. Returns (title, file name)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    labels, means, cis = [], [], []
+    for series in dict.fromkeys(_series(r) for r in agg):
+        recs = [r for r in agg if _series(r) == series]
+        best = best_record(recs, metric)
+        labels.append(series + ("" if len(recs) == 1 else "\n(best setting)"))
+        means.append(_value(best["metrics"][metric], "mean", np.nan))
+        cis.append(_value(best["metrics"][metric], "ci95", 0.0))
+    ax.bar(range(len(labels)), means, yerr=cis, capsize=6,
+           color=plt.cm.tab10(np.arange(len(labels)) % 10))
+    ax.set_xticks(range(len(labels)), labels, fontsize=8)
+    ax.set_ylabel(f"{metric} (mean, 95% CI)")
+    ax.grid(alpha=0.3, axis="y")
+    name = f"{metric}_by_controller.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return f"{metric} by controller and simulator", name

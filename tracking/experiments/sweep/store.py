@@ -168,8 +168,6 @@ class SweepStore:
 def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[str, Any]]:
     """Mean, sample standard deviation and 95 % confidence half-width (Student t) of every
     metric over the seeds of each configuration, failed runs counted apart."""
-    from scipy import stats
-
     groups: dict[str, list[dict[str, Any]]] = {}
     heads: dict[str, dict[str, Any]] = {}
     for r in rows:
@@ -184,15 +182,22 @@ def aggregate(rows: Sequence[dict[str, Any]], keys: Sequence[str]) -> list[dict[
         rec.update(n=len(ok), failed=len(members) - len(ok), seeds=sorted(r["seed"] for r in ok))
         rec["metrics"] = {}
         for m in METRIC_COLUMNS:
-            vals = [float(r[m]) for r in ok if r.get(m) is not None]
-            n = len(vals)
-            mean = sum(vals) / n if n else math.nan
-            std = (math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1
-                   else (0.0 if n == 1 else math.nan))
-            ci = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
-            rec["metrics"][m] = {"mean": _num(mean), "std": _num(std), "ci95": _num(ci)}
+            rec["metrics"][m] = mean_ci([float(r[m]) for r in ok if r.get(m) is not None])
         out.append(rec)
     return out
+
+
+def mean_ci(vals: Sequence[float]) -> dict[str, float | None]:
+    """Mean, sample standard deviation and 95 % confidence half-width (Student t) of
+    ``vals``; None where undefined (no value; the CI of one value)."""
+    from scipy import stats
+
+    n = len(vals)
+    mean = sum(vals) / n if n else math.nan
+    std = (math.sqrt(sum((v - mean) ** 2 for v in vals) / (n - 1)) if n > 1
+           else (0.0 if n == 1 else math.nan))
+    ci = float(stats.t.ppf(0.975, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
+    return {"mean": _num(mean), "std": _num(std), "ci95": _num(ci)}
 
 
 def _num(x: float) -> float | None:

@@ -14,6 +14,13 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 from tracking.core.errors import UserError
+from tracking.experiments import registry
+from tracking.experiments.arguments import parse_sets
+from tracking.experiments.registry import SCENARIO_TABLES
+from tracking.problem.scenario import parse_value
+
+# What a study may search: the runs' own options (video options change no figure).
+TUNABLE = ("controller", "simulator", "safety")
 
 Value = float | int | str | bool
 
@@ -62,8 +69,6 @@ def parse_space(items: list[str]) -> tuple[Param, ...]:
     """Parse ``--space`` items; every mistake is one :class:`UserError` naming the item.
     Key names are checked here too (their values against the problem in
     :func:`tracking.experiments.tune.study.validate`)."""
-    from tracking.problem.scenario import parse_value
-
     if not items:
         raise UserError("--space: give at least one KEY=LOW:HIGH[:log] or KEY=A,B,...")
     out: list[Param] = []
@@ -113,10 +118,6 @@ def _number(item: str, text: str) -> float:
 
 def _check_key(item: str, key: str) -> bool:
     """Refuse a key ``--set`` would not accept; True when it names an integer option."""
-    from tracking.controllers import CONTROLLERS, controller_class
-    from tracking.experiments.arguments import SCENARIO_TABLES, parse_sets
-    from tracking.plants import SIMULATORS, simulator_class
-
     try:
         parse_sets([f"{key}=0"])
     except UserError as exc:
@@ -124,13 +125,9 @@ def _check_key(item: str, key: str) -> bool:
     top, _, rest = key.partition(".")
     if top in SCENARIO_TABLES:
         return False  # checked against the scenario's schema in validate()
-    if top in CONTROLLERS:
-        options = controller_class(top).Options
-    elif top in SIMULATORS:
-        options = simulator_class(top).Options
-    else:
+    if registry.kind(top) not in TUNABLE:
         raise UserError(f"--space {item}: {top} options are not tunable")
-    by_name = {f.name: f for f in fields(options)}
+    by_name = {f.name: f for f in fields(registry.options_class(top))}
     if rest not in by_name:
         raise UserError(f"--space {item}: unknown option {top}.{rest} "
                         f"(options: {', '.join(sorted(by_name))})")

@@ -36,8 +36,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from tracking.core.errors import UserError
+from tracking.experiments.executor import Executor
+from tracking.experiments.sweep.execute import run_tasks
 from tracking.experiments.sweep.spec import Task
 from tracking.experiments.tune.space import Param
 
@@ -264,6 +267,77 @@ def finished_trials(study) -> int:
                                 states=(TrialState.COMPLETE, TrialState.PRUNED)))
 
 
+def trial_rows(executor: Executor, tasks: Sequence[Task]) -> list[dict[str, Any]]:
+    """The rows of ``tasks`` run on ``executor``, in the order of ``tasks``."""
+    rows: dict[str, dict[str, Any]] = {}
+    run_tasks(executor, tasks, lambda row: rows.setdefault(row["task_id"], row))
+    return [rows[t.task_id] for t in tasks]
+
+
+class Objective:
+    """A trial: its seeds chunk by chunk on the executor, each run reported to the pruner,
+    every row appended to ``runs_path``; pruned when the pruner says so."""
+
+    def __init__(self, optuna, spec: TuneSpec, executor: Executor, runs_path: Path,
+                 owner: str):
+        self.optuna, self.spec, self.executor = optuna, spec, executor
+        self.runs_path, self.owner = runs_path, owner
+        self.chunks = seed_chunks(spec.seeds, len(spec.scenarios), executor.workers)
+        self.instance = {(seed, sc): i for i, (seed, sc) in enumerate(
+            (seed, sc) for seed in spec.seeds for sc in spec.scenarios)}
+
+    def __call__(self, trial) -> float:
+        trial.set_user_attr("owner", self.owner)
+        values = {p.key: p.suggest(trial) for p in self.spec.space}
+        penalty = collision_penalty(self.spec, values)
+        trial.set_user_attr("collision_penalty", penalty)
+        rows, finished = self._run(trial, values, penalty)
+        s = score(rows, penalty)
+        for key in ("runs", "failed_runs", "collisions", "mean_tracking_error"):
+            trial.set_user_attr(key, s[key])
+        errors = sorted({r["error"] for r in rows if r.get("status") != "ok"})
+        if errors:
+            trial.set_user_attr("errors", errors[:3])
+        if not finished:
+            raise self.optuna.TrialPruned()
+        return s["value"]
+
+    def _run(self, trial, values: dict[str, Any],
+             penalty: float) -> tuple[list[dict[str, Any]], bool]:
+        """The trial's rows chunk by chunk, and whether every chunk ran (not pruned)."""
+        rows: list[dict[str, Any]] = []
+        for i, chunk in enumerate(self.chunks):
+            new = trial_rows(self.executor, self.spec.tasks(values, chunk))
+            for r in new:
+                r["trial"] = trial.number
+            _append_rows(self.runs_path, new)
+            rows += new
+            for r in new:
+                trial.report(run_value(r, penalty),
+                             step=self.instance[r["seed"], r["scenario"]])
+            if i == len(self.chunks) - 1:
+                return rows, True
+            if trial.should_prune():
+                return rows, False
+        return rows, True
+
+
+class _Bar:
+    """The study's progress bar: finished trials, the best objective, pruned trials."""
+
+    def __init__(self, optuna, trials: int, done: int):
+        self.optuna = optuna
+        self.bar = tqdm(total=trials, initial=done, unit="trial", desc="tune", disable=None)
+
+    def __call__(self, study, trial) -> None:
+        best = _best_value(study)
+        pruned = len(study.get_trials(deepcopy=False,
+                                      states=(self.optuna.trial.TrialState.PRUNED,)))
+        self.bar.set_postfix_str(f"best {best:.4g}, pruned {pruned}" if best is not None
+                                 else f"pruned {pruned}", refresh=False)
+        self.bar.update(1)
+
+
 def run_study(
     spec: TuneSpec,
     out_dir: str | Path,
@@ -277,14 +351,15 @@ def run_study(
     resume: bool = False,
     prune_p: float = PRUNE_P,
     progress: bool = True,
+    max_retries: int = 2,
 ):
-    """Run trials until the study holds ``trials`` finished (complete or pruned) ones;
-    returns the Optuna study."""
-    from tracking.experiments.tune.runner import Runner
-
+    """Run trials until the study holds ``trials`` finished (complete or pruned) ones, on
+    one :class:`~tracking.experiments.executor.Executor` kept for the whole study (a run
+    whose worker died ``max_retries + 1`` times is a failed run); returns the study."""
     require_optuna()
     if trials < 1:
         raise UserError(f"--trials {trials}: must be >= 1")
+    executor = Executor(backend, workers, address, max_retries)
     validate(spec)
     out = Path(out_dir)
     _prepare_out(out)
@@ -295,63 +370,19 @@ def run_study(
         done = finished_trials(study)
         if done >= trials:
             return study
-        runner = Runner(backend, workers, address)
-        chunks = seed_chunks(spec.seeds, len(spec.scenarios), runner.workers)
-        runs_path = out / RUNS_FILE
-        instance = {(seed, sc): i for i, (seed, sc) in enumerate(
-            (seed, sc) for seed in spec.seeds for sc in spec.scenarios)}
-
-        def objective(trial) -> float:
-            trial.set_user_attr("owner", owner)
-            values = {p.key: p.suggest(trial) for p in spec.space}
-            penalty = collision_penalty(spec, values)
-            trial.set_user_attr("collision_penalty", penalty)
-            rows: list[dict[str, Any]] = []
-            for i, chunk in enumerate(chunks):
-                new = runner.run(spec.tasks(values, chunk))
-                for r in new:
-                    r["trial"] = trial.number
-                _append_rows(runs_path, new)
-                rows += new
-                for r in new:
-                    trial.report(run_value(r, penalty), step=instance[r["seed"], r["scenario"]])
-                s = score(rows, penalty)
-                last = i == len(chunks) - 1
-                if last or trial.should_prune():
-                    break
-            for key in ("runs", "failed_runs", "collisions", "mean_tracking_error"):
-                trial.set_user_attr(key, s[key])
-            errors = sorted({r["error"] for r in rows if r.get("status") != "ok"})
-            if errors:
-                trial.set_user_attr("errors", errors[:3])
-            if not last:
-                raise optuna.TrialPruned()
-            return s["value"]
-
-        bar: Any = None
+        objective = Objective(optuna, spec, executor, out / RUNS_FILE, owner)
         callbacks: list[Any] = [optuna.study.MaxTrialsCallback(
             trials, states=(optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED))]
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=trials, initial=done, unit="trial", desc="tune", disable=None)
-
-            def on_trial(study, trial) -> None:
-                best = _best_value(study)
-                pruned = len(study.get_trials(deepcopy=False,
-                                              states=(optuna.trial.TrialState.PRUNED,)))
-                bar.set_postfix_str(f"best {best:.4g}, pruned {pruned}" if best is not None
-                                    else f"pruned {pruned}", refresh=False)
-                bar.update(1)
-
-            callbacks.append(on_trial)
+        bar = _Bar(optuna, trials, done) if progress else None
+        if bar is not None:
+            callbacks.append(bar)
         try:
-            with runner:
+            with executor:
                 study.optimize(objective, n_trials=trials - done, callbacks=callbacks,
                                gc_after_trial=False)
         finally:
             if bar is not None:
-                bar.close()
+                bar.bar.close()
     return study
 
 

@@ -22,7 +22,8 @@ def register(sub) -> None:
                    help="a swept --set key and its values, e.g. --grid cost.gamma=1,0.9,0.8 "
                    "(repeatable: the grid is their product)")
     p.add_argument("--controllers", default="baseline",
-                   help=f"comma list from {', '.join(sorted(CONTROLLERS))} (default: baseline)")
+                   help=f"comma list from {', '.join(sorted(CONTROLLERS))} or module:Class "
+                   "plugins (default: baseline)")
     p.add_argument("--sims", default="kinematic",
                    help=f"comma list from {', '.join(sorted(SIMULATORS))} (default: kinematic)")
     p.add_argument("--seeds", default="0", help="seeds: N, N-M or a comma list (default: 0)")
@@ -41,6 +42,9 @@ def register(sub) -> None:
                    help="with --backend ray: the cluster's address (default: start a local "
                    "one on 127.0.0.1). Ray has no authentication by default: anyone who "
                    "reaches a cluster's ports can run code on it")
+    p.add_argument("--max-retries", type=int, default=2, metavar="N",
+                   help="run again a run whose worker process died (killed, out of memory), "
+                   "up to N times; then it is a failed row naming the cause (default: 2)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="a progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("--quiet", action="store_true",
@@ -57,7 +61,7 @@ def register(sub) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from tracking.controllers import CONTROLLERS
+    from tracking.controllers import parse_controllers
     from tracking.core.errors import UserError
     from tracking.experiments.arguments import parse_sets, set_pairs, warn_unused
     from tracking.experiments.sweep import (
@@ -74,10 +78,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if args.retry_failed and not args.resume:
         raise UserError("--retry-failed: goes with --resume")
+    # names or module:Class plugins, as registered names (a plugin's --set namespace)
+    controllers = parse_controllers(args.controllers)
     _, option_sets = parse_sets(args.set)
     fixed = set_pairs(args.set)
     grid = parse_grid(args.grid)
-    controllers = parse_names(args.controllers, CONTROLLERS, "--controllers")
     sims = parse_names(args.sims, SIMULATORS, "--sims")
     for ns, values in parse_sets([f"{k}=1" for k, _ in grid])[1].items():  # swept keys
         option_sets.setdefault(ns, {}).update(values)
@@ -89,7 +94,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     store = run_sweep(spec, args.out, backend=args.backend, workers=args.workers,
                       address=args.address, resume=args.resume,
-                      retry_failed=args.retry_failed, progress=show_progress(args))
+                      retry_failed=args.retry_failed, progress=show_progress(args),
+                      max_retries=args.max_retries)
     rows = store.ordered_rows()
     failed = [r for r in rows if r.get("status") != "ok"]
     if args.quiet:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 RUN_ONLY = ("controller", "space", "trials", "out", "resume", "backend", "workers",
-            "address", "scenarios", "seeds", "set", "sim", "prune_p", "sampler_seed")
+            "address", "scenarios", "seeds", "set", "sim", "prune_p", "sampler_seed",
+            "max_retries")
 
 
 def register(sub) -> None:
@@ -22,8 +23,9 @@ def register(sub) -> None:
         "lives in OUT/study.db (or --storage) and continues with --resume after a stop, "
         "without repeating finished trials. "
         "`tracking tune --report OUT` shows the best trials, importances and figures.")
-    p.add_argument("--controller", choices=sorted(CONTROLLERS),
-                   help="the controller to tune (cec or gpi; any registered one works)")
+    p.add_argument("--controller", metavar="NAME|MODULE:CLASS",
+                   help="the controller to tune (cec or gpi; any of "
+                   f"{', '.join(sorted(CONTROLLERS))} or a module:Class plugin works)")
     p.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="the plant (default: kinematic)")
     p.add_argument("--space", action="append", default=[], metavar="KEY=LOW:HIGH[:log]",
@@ -52,6 +54,9 @@ def register(sub) -> None:
                    help="parallel runs (default: the machine's cores)")
     p.add_argument("--address", default=None,
                    help="with --backend ray: the cluster's address (default: start a local one)")
+    p.add_argument("--max-retries", type=int, default=2, metavar="N",
+                   help="run again a run whose worker process died, up to N times; then it "
+                   "counts as a failed run naming the cause (default: 2)")
     p.add_argument("--prune-p", type=float, default=0.1, metavar="P",
                    help="p-value below which the Wilcoxon pruner stops a trial that is "
                    "worse than the best on the runs so far (default: 0.1; 0: no pruning)")
@@ -87,10 +92,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
 def _default(key: str):
     return {"sim": "kinematic", "backend": "local", "scenarios": "lissajous", "seeds": "0-4",
-            "prune_p": 0.1, "sampler_seed": 0}.get(key)
+            "prune_p": 0.1, "sampler_seed": 0, "max_retries": 2}.get(key)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from tracking.controllers import controller_name
     from tracking.core.errors import UserError
     from tracking.experiments.arguments import set_pairs
     from tracking.experiments.sweep import parse_seeds
@@ -101,18 +107,20 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"--workers {args.workers}: must be >= 1")
     if not 0.0 <= args.prune_p < 1.0:
         raise UserError(f"--prune-p {args.prune_p}: must be in [0, 1)")
+    controller = controller_name(args.controller)  # a plugin's --set namespace from here
     space = parse_space(args.space)
     fixed = set_pairs(args.set)
     scenarios = tuple(s.strip() for s in args.scenarios.split(",") if s.strip())
     if not scenarios:
         raise UserError("--scenarios: give at least one scenario")
-    spec = TuneSpec(controller=args.controller, space=space, scenarios=scenarios,
+    spec = TuneSpec(controller=controller, space=space, scenarios=scenarios,
                     sim=args.sim, seeds=parse_seeds(args.seeds), noise=args.noise,
                     fixed=fixed, sampler_seed=args.sampler_seed)
     study = run_study(spec, args.out, args.trials, storage=args.storage,
                       study_name=args.study, backend=args.backend, workers=args.workers,
                       address=args.address, resume=args.resume,
-                      prune_p=args.prune_p, progress=not args.quiet)
+                      prune_p=args.prune_p, progress=not args.quiet,
+                      max_retries=args.max_retries)
     if not args.quiet:
         best = best_trials(study, 1)
         if best:
