@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -39,3 +40,18 @@ def cli(capsys):
         return code, out.out, out.err
 
     return call
+
+
+@pytest.fixture
+def caplog(caplog):
+    """pytest's caplog, also fed by the ``tracking`` logger directly: once a test has run
+    the command line in-process (the ``cli`` fixture), that logger no longer propagates to
+    the root logger, where caplog listens (:func:`tracking.interfaces.cli.configure_messages`).
+    Each record is captured once, whatever ran before."""
+    log = logging.getLogger("tracking")
+    propagate = log.propagate
+    log.addHandler(caplog.handler)
+    log.propagate = False
+    yield caplog
+    log.removeHandler(caplog.handler)
+    log.propagate = propagate

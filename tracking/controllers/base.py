@@ -78,3 +78,43 @@ class Controller(ABC):
         """Events of the run worth counting apart from failures (``recoveries`` of GPI off
         its grid, ``interventions`` of the safety filter): the result file's ``counters``."""
         return {}
+
+
+class Wrapper(Controller):
+    """A controller around another one (the safety filters): it takes the wrapped
+    controller's name (result files and sweeps keep saying ``baseline``, ``cec``, ...),
+    resets it, passes the applied command on, reports its solver failures and plan, and adds
+    its own ``interventions`` to the counters. A subclass chooses the control in ``act``."""
+
+    def __init__(self, inner: Controller, options: Any = None):
+        super().__init__(options)
+        self.inner = inner
+        self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
+        self.interventions = 0
+
+    def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
+        super().reset(scenario, model)
+        self.inner.reset(scenario, model)
+        self.interventions = 0
+
+    @property
+    def solver_failures(self) -> int:  # type: ignore[override]
+        return self.inner.solver_failures
+
+    @solver_failures.setter
+    def solver_failures(self, value: int) -> None:
+        if hasattr(self, "inner"):
+            self.inner.solver_failures = value
+
+    def applied(self, u: np.ndarray) -> None:
+        """The command the plant received (the wrapper's, when it intervened) becomes the
+        previous command of the wrapper and of the wrapped controller alike."""
+        super().applied(u)
+        self.inner.applied(u)
+
+    def plan(self) -> np.ndarray | None:
+        return self.inner.plan()
+
+    def counters(self) -> dict[str, int]:
+        return {**self.inner.counters(), "interventions": self.interventions}
+

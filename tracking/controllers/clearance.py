@@ -45,7 +45,8 @@ class ClearancePolicy:
       stages (a plan waiting there violates its later stages' margins).
     * ``filter_setting`` (``safety.margin``): the safety filter's clearance beyond its
       noise tube; -1 (:meth:`filter_margin`): ``BLIND_MARGIN`` for a controller blind to
-      obstacles (the baseline), 0 for one that keeps its own margin (CEC, GPI).
+      obstacles (the baseline), 0 for one that keeps its own margin (CEC, GPI); the kernel
+      filter's is :meth:`kernel_margin`.
     * ``ramp`` (``gpi.margin``): GPI's collision penalty is full at contact and falls
       linearly to nothing at this clearance (:meth:`penalty_share`); 0: a step at contact.
 
@@ -111,6 +112,13 @@ class ClearancePolicy:
         if self.filter_setting >= 0:
             return self.filter_setting
         return 0.0 if avoids_obstacles else BLIND_MARGIN
+
+    def kernel_margin(self) -> float:
+        """The kernel filter's margin (``safety.method = kernel``): its disturbance box
+        (±kσ and the model's one-step error) stands for the sampled filter's noise tube and
+        for ``BLIND_MARGIN`` alike, so -1 means none beyond the footprint; a margin set
+        (>= 0) is kept as given."""
+        return self.filter_setting if self.filter_setting >= 0 else 0.0
 
     # ------------------------------------------------------------------ GPI
     def penalty_share(self, clear: np.ndarray) -> np.ndarray:

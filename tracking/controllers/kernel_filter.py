@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from tracking.controllers.base import Controller
+from tracking.controllers.base import Controller, Wrapper
+from tracking.controllers.clearance import ClearancePolicy
 from tracking.controllers.kernel import (
     Kernel,
     KernelSpec,
@@ -91,7 +92,7 @@ def box_inside(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: int) -> bool
     return all(cells[p, t % nt, i0:i1 + 1, j0:j1 + 1].all() for t in range(t0, t1 + 1))
 
 
-class KernelFilter(Controller):
+class KernelFilter(Wrapper):
     """Any controller under the kernel filter (module docstring). Like
     :class:`~tracking.controllers.safety.SafetyFilter` it takes the wrapped controller's
     name, passes the applied command on, and adds a ``safety`` table to ``info()`` and the
@@ -100,19 +101,13 @@ class KernelFilter(Controller):
     Options = SafetyOptions
 
     def __init__(self, inner: Controller, options: SafetyOptions | None = None):
-        super().__init__(options)
-        self.inner = inner
-        self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
-        self.interventions = 0
+        super().__init__(inner, options)
         self.outside_steps = 0
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
-        self.inner.reset(scenario, model)
         o = self.options
-        # the disturbance box stands for the sampled filter's noise tube: no margin beyond
-        # the footprint unless one is asked for
-        self.margin = max(o.margin, 0.0)
+        self.margin = ClearancePolicy.from_options(scenario, safety=o).kernel_margin()
         self.spec = KernelSpec(k=o.k, margin=self.margin)
         self.kernel = kernel_for(scenario, self.model, self.spec)
         self.check = ClearanceCheck(scenario, self.model,
@@ -121,24 +116,8 @@ class KernelFilter(Controller):
         self._grid = control_grid(scenario, self.spec) if not \
             self.model.uses_previous_command else self.kernel.prev
         self._scale = 1.0 / (scenario.robot.u_max - scenario.robot.u_min)
-        self.interventions = 0
         self.outside_steps = 0
         self._warned = False
-
-    @property
-    def solver_failures(self) -> int:  # type: ignore[override]
-        return self.inner.solver_failures
-
-    @solver_failures.setter
-    def solver_failures(self, value: int) -> None:
-        if hasattr(self, "inner"):
-            self.inner.solver_failures = value
-
-    def applied(self, u: np.ndarray) -> None:
-        """The command the plant received becomes the previous command of the filter and
-        of the wrapped controller alike."""
-        super().applied(u)
-        self.inner.applied(u)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         # the wrapped controller's control is checked before it is filtered (a plugin's
@@ -224,9 +203,6 @@ class KernelFilter(Controller):
         self.interventions += 1
         return U[i].copy()
 
-    def plan(self) -> np.ndarray | None:
-        return self.inner.plan()
-
     def info(self) -> dict[str, Any]:
         kern = self.kernel
         return {**self.inner.info(),
@@ -239,8 +215,6 @@ class KernelFilter(Controller):
                                       / max(kern.info["free_cells"], 1),
                                       "compute_time_s": kern.info["time_s"]}}}
 
-    def counters(self) -> dict[str, int]:
-        return {**self.inner.counters(), "interventions": self.interventions}
 
 
 __all__ = ["GROW", "KernelFilter", "box_cells", "box_inside"]

@@ -43,7 +43,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from tracking.controllers.base import Controller
+from tracking.controllers.base import Controller, Wrapper
 from tracking.controllers.clearance import BLIND_MARGIN, ClearancePolicy
 from tracking.controllers.plugins import check_control
 from tracking.core.errors import OptionError
@@ -266,40 +266,22 @@ class ClearanceCheck:
         return np.concatenate(parts)
 
 
-class SafetyFilter(Controller):
+class SafetyFilter(Wrapper):
     """Any controller, its control checked and replaced when unsafe (module docstring).
 
-    It takes the wrapped controller's name (result files and sweeps keep saying
-    ``baseline``, ``cec``, ...); ``info()`` adds a ``safety`` table and ``counters()`` the
-    ``interventions`` of the run."""
+    A :class:`~tracking.controllers.base.Wrapper`: it keeps the wrapped controller's name;
+    ``info()`` adds a ``safety`` table and ``counters()`` the ``interventions`` of the run."""
 
     Options = SafetyOptions
 
-    def __init__(self, inner: Controller, options: SafetyOptions | None = None):
-        super().__init__(options)
-        self.inner = inner
-        self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
-        self.interventions = 0
-
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
-        self.inner.reset(scenario, model)
         self.margin = ClearancePolicy.from_options(scenario, safety=self.options) \
             .filter_margin(self.inner.avoids_obstacles)
         self.check = ClearanceCheck(scenario, self.model,
                                     dataclasses.replace(self.options, margin=self.margin))
-        self.interventions = 0
         span = scenario.robot.u_max - scenario.robot.u_min
         self._scale = 1.0 / span
-
-    @property
-    def solver_failures(self) -> int:  # type: ignore[override]
-        return self.inner.solver_failures
-
-    @solver_failures.setter
-    def solver_failures(self, value: int) -> None:
-        if hasattr(self, "inner"):
-            self.inner.solver_failures = value
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         # the wrapped controller's control is checked before it is filtered (a plugin's
@@ -308,12 +290,6 @@ class SafetyFilter(Controller):
         nominal = check_control(self.inner.name, k, self.inner.act(k, state),
                                 robot.u_min, robot.u_max)
         return self.filter(np.asarray(state, dtype=float), nominal)
-
-    def applied(self, u: np.ndarray) -> None:
-        """The command the plant received (the filter's, when it intervened) becomes the
-        previous command of the filter and of the wrapped controller alike."""
-        super().applied(u)
-        self.inner.applied(u)
 
     def filter(self, state: np.ndarray, nominal: np.ndarray) -> np.ndarray:
         """The nominal control if admissible, else the nearest admissible one (or the best
@@ -335,16 +311,10 @@ class SafetyFilter(Controller):
         self.interventions += 1
         return U[i].copy()
 
-    def plan(self) -> np.ndarray | None:
-        return self.inner.plan()
-
     def info(self) -> dict[str, Any]:
         return {**self.inner.info(),
                 "safety": {"filter": True, "margin": self.margin,
                            "interventions": self.interventions}}
-
-    def counters(self) -> dict[str, int]:
-        return {**self.inner.counters(), "interventions": self.interventions}
 
 
 def recovery_control(check: ClearanceCheck, state: np.ndarray, u_prev: np.ndarray,
