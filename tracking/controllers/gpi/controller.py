@@ -180,7 +180,7 @@ class GPIController(Controller):
         J = (self.u_cost + self.scenario.cost.gamma * EV).reshape(-1)
         U = self.U.reshape(-1, 2)
         if euler:
-            return self._applied(U[int(np.argmin(J))])
+            return self._control(U[int(np.argmin(J))])
         best = np.argsort(J)[:REFINE]
         return self._refined(U[best], e, ref, ref_next, Vn, vfar, k, state)
 
@@ -202,10 +202,10 @@ class GPIController(Controller):
         G = Vn[ia, ib, ith[:, None, None, :]]  # (P, bx, by, bθ)
         EV = np.einsum("pabc,pa,pb,pc->p", G, wx, wy, wth) + (1.0 - stay) * vfar
         J = control_cost(U, self.scenario.cost.R_matrix) + self.scenario.cost.gamma * EV
-        return self._applied(U[int(np.argmin(J))])
+        return self._control(U[int(np.argmin(J))])
 
     @staticmethod
-    def _applied(u: np.ndarray) -> np.ndarray:
+    def _control(u: np.ndarray) -> np.ndarray:
         """The control returned (a copy; the loop tells the controller what was applied)."""
         return np.array(u, dtype=float)
 
@@ -216,14 +216,14 @@ class GPIController(Controller):
         i = int(np.argmin(np.abs(g.x - e[0])))
         j = int(np.argmin(np.abs(g.y - e[1])))
         kk = int(np.argmin(np.abs(wrap_angle(g.theta - e[2]))))
-        return self._applied(self.grid_controls[int(self.data.policy[t, i, j, kk])])
+        return self._control(self.grid_controls[int(self.data.policy[t, i, j, kk])])
 
     def _fallback(self, k: int, state: np.ndarray) -> np.ndarray:
         """Off the grid: back towards the reference around obstacles and walls (and count
         it as a recovery)."""
         self.recoveries += 1
         refs = np.array([self._ref(k + j) for j in range(1, RECOVERY_STEPS + 1)])
-        return self._applied(recovery_control(self._recovery, np.asarray(state, dtype=float),
+        return self._control(recovery_control(self._recovery, np.asarray(state, dtype=float),
                                               self.u_prev, refs, self._recovery_U))
 
     def counters(self) -> dict[str, int]:
