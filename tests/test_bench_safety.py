@@ -8,9 +8,16 @@ import numpy as np
 import pytest
 
 from tracking.controllers import make_controller
-from tracking.experiments.bench.safety import REGRESSION_SET, SafetyBench, summarize
+from tracking.experiments.bench.safety import (
+    REGRESSION_SET,
+    SafetyBench,
+    per_scenario,
+    per_scenario_table,
+    summarize,
+)
 from tracking.experiments.run import run
 from tracking.plants import make_simulator
+from tracking.problem.generate import HELD_OUT_SET
 from tracking.problem.scenario import load_scenario
 
 SUBSET = ["gen-11-000", "gen-11-003", "gen-11-004"]  # Lissajous, CSV curve, circle
@@ -91,3 +98,38 @@ def test_summary_counts_collisions_and_ratios_from_rows():
     assert recs["gpi"]["ratio_to_baseline"] == pytest.approx(100.0 / 400.0)
     assert recs["gpi"]["recoveries"] == 3 and recs["gpi"]["worst_clearance"] == -0.01
     assert SafetyBench(scenarios=("a.toml",), controllers=("gpi",), seeds=(0, 1)).tasks()
+
+
+def test_per_scenario_ratio_of_cec_to_gpi_from_rows():
+    rows = [
+        {"task_id": f"{sc}{c}{seed}", "scenario": f"dir/{sc}.toml", "controller": c,
+         "sim": "kinematic", "seed": seed, "status": "ok", "safety.filter": False,
+         "collisions": int(c == "cec" and sc == "b" and seed == 1),
+         "tracking_error": te}
+        for sc, c, seed, te in [("a", "cec", 0, 30.0), ("a", "cec", 1, 50.0),
+                                ("a", "gpi", 0, 20.0), ("a", "gpi", 1, 20.0),
+                                ("b", "cec", 0, 10.0), ("b", "cec", 1, 14.0),
+                                ("b", "gpi", 0, 24.0), ("b", "gpi", 1, 24.0)]
+    ]
+    pairs = {p["scenario"]: p for p in per_scenario(rows)}
+    assert pairs["a"]["mean_tracking_error"] == {"cec": 40.0, "gpi": 20.0}
+    assert pairs["a"]["cec_over_gpi"] == pytest.approx(2.0)
+    assert pairs["b"]["cec_over_gpi"] == pytest.approx(0.5)
+    assert pairs["b"]["runs_with_collision"] == {"cec": 1, "gpi": 0}
+    table = per_scenario_table(list(pairs.values()))
+    assert "| kinematic | off | a | 40.0 | 20.0 | 2.00 |" in table
+    assert "| kinematic | off | b | 12.0 (1 hit) | 24.0 | 0.50 |" in table
+    assert "CEC / GPI median 1.25, mean 1.25, max 2.00; CEC better on 1 of 2" in table
+    assert per_scenario([r for r in rows if r["controller"] == "gpi"]) == []
+
+
+def test_bench_safety_runs_a_committed_set_by_name(cli, tmp_path):
+    out = tmp_path / "h.json"
+    code, stdout, err = cli("bench", "safety", "--set-name", "held-out", "--controllers",
+                            "baseline", "--sims", "kinematic", "--seeds", "0", "--filter",
+                            "off", "--set", "time.duration=1", "--workers", "2", "--json", out)
+    assert code == 0, err
+    assert "30 from the held-out set" in stdout
+    data = json.loads(out.read_text())
+    assert data["scenarios"] == sorted(p.name for p in HELD_OUT_SET.glob("*.toml"))
+    assert len(data["scenarios"]) == 30 and data["failed"] == []

@@ -21,6 +21,12 @@ from tracking.problem.scenario import Scenario
 # 0-19, the baseline with the filter touched in 4 of 20 MuJoCo runs at 0, 1 at 0.05, none
 # at 0.1 (kinematic: 0, 1, 0); CEC, which keeps its own margin, tracked 40 % worse at 0.1.
 BLIND_MARGIN = 0.1
+# In a passage the robot fits through but CEC's pads would close, each side keeps the
+# footprint and this share of its half of the spare room (the rest is the centre's lane).
+PASSAGE_SHARE = 0.5
+# ... a passage it fits through with this many σ of spare room on each side (G/2 − radius):
+# on MuJoCo's generated corridors 1-3 mm of it let CEC in, and 8 of 9 runs touched.
+PASSAGE_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
@@ -95,6 +101,72 @@ class ClearancePolicy:
     def stage_pad(self, t: int) -> float:
         """Footprint, margin and tightening: what CEC's stage t keeps from the centre."""
         return self.radius + self.margin + self.tightening(t)
+
+    def passages(self, arena: Any, bulge: float = 0.0) -> list[tuple[int, int, float, Any]]:
+        """The passages the robot fits through with room for the noise: (a, b, G, m) for
+        every two obstacles, or obstacle and wall, whose surfaces are G apart with G/2 −
+        (radius + ``bulge``) at least ``PASSAGE_SIGMAS``·σ, m the gap's midpoint.
+        Obstacles are 0..n-1, the walls n..n+3 (xmin, xmax, ymin, ymax). ``bulge``: how far
+        the path between samples strays from the chord (CEC's ``chord_pad``)."""
+        obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
+        xmin, xmax, ymin, ymax = arena.bounds
+        n, out = len(obs), []
+        for i, (cx, cy, r) in enumerate(obs):
+            c = np.array([cx, cy])
+            sides = []
+            for j in range(i + 1, n):
+                d = obs[j, :2] - c
+                dist = float(np.hypot(*d))
+                u = d / max(dist, 1e-12)
+                sides.append((j, dist - r - obs[j, 2], c + u * (r + (dist - r - obs[j, 2]) / 2)))
+            for w, (g, u) in enumerate(((cx - r - xmin, (-1, 0)), (xmax - cx - r, (1, 0)),
+                                        (cy - r - ymin, (0, -1)), (ymax - cy - r, (0, 1)))):
+                sides.append((n + w, g, c + np.array(u) * (r + g / 2)))
+            out += [(i, j, float(g), m) for j, g, m in sides
+                    if g / 2.0 - (self.radius + bulge) >= PASSAGE_SIGMAS * self.sigma]
+        return out
+
+    def passage_gaps(self, arena: Any, bulge: float = 0.0, near: Any = None,
+                     reach: float = 0.0, passages: list | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Each obstacle's and each wall's (xmin, xmax, ymin, ymax) narrowest passage
+        (:meth:`passages`, or ``passages`` computed before), inf where there is none; with
+        points ``near`` (k, 2), only the passages whose midpoint is within G/2 + ``reach``
+        of one of them."""
+        n = len(arena.obstacles)
+        gaps = np.full(n + 4, np.inf)  # obstacles 0..n-1, then the walls
+        found = self.passages(arena, bulge) if passages is None else passages
+        if not found:
+            return gaps[:n], gaps[n:]
+        a, b, g = (np.array([x[i] for x in found]) for i in range(3))
+        if near is not None:
+            mids = np.array([x[3] for x in found])
+            d = np.linalg.norm(mids[:, None, :] - np.asarray(near)[None], axis=-1).min(axis=1)
+            keep = d <= g / 2 + reach
+            a, b, g = a[keep], b[keep], g[keep]
+        np.minimum.at(gaps, a.astype(int), g)
+        np.minimum.at(gaps, b.astype(int), g)
+        return gaps[:n], gaps[n:]
+
+    def passage_pad(self, pad: Any, gap: Any, bulge: float = 0.0) -> Any:
+        """A side's pad ``pad`` next to its narrowest passage ``gap``: unchanged while the
+        passage stays open (pad + bulge < G/2, the path between samples keeping ``bulge``
+        more), else the footprint and ``PASSAGE_SHARE`` of its half of the spare room,
+        less the bulge: ρ + PASSAGE_SHARE·(G/2 − ρ) − bulge, ρ = radius + bulge, the rest
+        being the centre's lane. Numbers or arrays (numpy)."""
+        gap = np.asarray(gap)
+        rho = self.radius + bulge
+        cap = rho + PASSAGE_SHARE * (gap / 2.0 - rho) - bulge
+        return np.where(pad + bulge >= gap / 2.0, cap, pad)
+
+    def stage_pads(self, t: int, arena: Any, bulge: float = 0.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """What CEC's stage t keeps from each obstacle and each wall (xmin, xmax, ymin,
+        ymax): :meth:`stage_pad`, or :meth:`passage_pad` on the sides of a passage the
+        robot fits through that it would close (:meth:`passage_gaps`)."""
+        gaps_o, gaps_w = self.passage_gaps(arena, bulge)
+        pad = self.stage_pad(t)
+        return (self.passage_pad(pad, gaps_o, bulge), self.passage_pad(pad, gaps_w, bulge))
 
     def escape_band(self, stages: Any) -> float:
         """The escape band beyond the margin for a plan constraining ``stages``."""

@@ -13,6 +13,7 @@ from tracking.core.errors import OptionError
 SOLVERS = ("auto", "sqp", "ipopt")
 HESSIANS = ("auto", "exact", "gauss-newton")
 CODEGENS = ("auto", "off")
+COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
 MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 
 
@@ -48,11 +49,26 @@ class CecOptions:
     veto: bool = True
     chance_eps: float = 1e-3  # the chance tightening's ε (0: off) ...
     chance_stages: int = 3  # ... and its S
+    # The tightening's band beyond the margin: a stage inside it pays this per metre
+    # (exact L1). At slack_penalty's 1e4 it is as hard as the margin. 10 made it soft:
+    # noise off, 23 of 60 scenarios (regression and held-out, kinematic) tracked over 5 %
+    # worse than with no tightening, against 41 hard; noisy, the regression set tracked
+    # 41.3 against 47.1 with 3 runs of 90 touching against 2; but in MuJoCo gen-11-006
+    # tracked 108 against 73 (measured), so the default stays hard.
+    chance_penalty: float = 1e4
     # The NLP's functions as compiled C, cached on disk (controllers/cec/compiled.py):
     # auto (where a C compiler is found and the Hessian is exact) or off (interpreted).
     # Off by default: on MuJoCo a solve is ~1.5x faster, but a new problem (scenario,
     # options, model) costs 30-160 s of compile (2 loaded cores); no gain on Euler.
     codegen: Literal["auto", "off"] = "off"
+    # The cost-to-go: euclidean (the report's terminal cost), geodesic (the cost's targets
+    # moved along the shortest path around a blocking obstacle, controllers/cec/guidance.py)
+    # or gpi (GPI's value function as the terminal cost, controllers/cec/cost_to_go.py).
+    cost_to_go: Literal["euclidean", "geodesic", "gpi"] = "euclidean"
+    guidance_resolution: float = 0.05  # [m] the geodesic's grid
+    # Obstacles the NLP constrains at each step: the nearest this many to the robot (all of
+    # them when there are no more); the first step is checked against every one (veto).
+    max_obstacles: int = 8
 
     def __post_init__(self):
         if self.horizon < 1:
@@ -62,6 +78,9 @@ class CecOptions:
                               f"time per step grow with it), got {self.horizon}")
         if not np.isfinite(self.margin) or self.margin < 0:
             raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
+        if not np.isfinite(self.chance_penalty) or self.chance_penalty < 0:
+            raise OptionError("chance_penalty", f"must be a finite number >= 0, "
+                              f"got {self.chance_penalty}")
         if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:
             raise OptionError("slack_penalty", f"must be > 0, got {self.slack_penalty}")
         if self.hessian not in HESSIANS:
@@ -75,6 +94,15 @@ class CecOptions:
         if self.codegen not in CODEGENS:
             raise OptionError("codegen", f"must be one of {', '.join(CODEGENS)}, "
                               f"got {self.codegen!r}")
+        if self.cost_to_go not in COSTS_TO_GO:
+            raise OptionError("cost_to_go", f"must be one of {', '.join(COSTS_TO_GO)}, "
+                              f"got {self.cost_to_go!r}")
+        if not (np.isfinite(self.guidance_resolution) and
+                0.01 <= self.guidance_resolution <= 0.5):
+            raise OptionError("guidance_resolution", f"must be in [0.01, 0.5] [m], "
+                              f"got {self.guidance_resolution}")
+        if self.max_obstacles < 1:
+            raise OptionError("max_obstacles", f"must be >= 1, got {self.max_obstacles}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
         if not -1 <= self.path_points <= 8:

@@ -7,51 +7,73 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from tracking.controllers.cec.cost_to_go import ValueTable
 from tracking.controllers.cec.options import CecOptions
-from tracking.controllers.clearance import ClearancePolicy
+from tracking.controllers.clearance import PASSAGE_SHARE, ClearancePolicy
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import stage_cost, terminal_cost
 from tracking.problem.scenario import Scenario
+
+FAR = 1e6  # [m] a passage gap standing for "none" (inf) in the NLP's parameters
 
 
 class CecProblem:
     """The parametric NLP of one (scenario, options) pair, built once.
 
     Decision vector ``w = [u_0..u_{T-1}, e_1..e_T, s]`` (controls, predicted errors, one
-    slack per constrained stage); parameter ``p = [e_0, r_0..r_T, u_{-1}]`` (the measured
-    error, the reference window, one pose per row, and the command applied over the last
-    period, which a plant with an actuator response remembers).
+    slack per constrained stage); parameter ``p = [e_0, r_0..r_T, u_{-1}, d_1..d_T]`` (the
+    measured error, the reference window, one pose per row, the command applied over the
+    last period, which a plant with an actuator response remembers, and the cost's target
+    offsets: stage t's position cost is measured from r_t − d_t, the global cost-to-go's
+    virtual target, :mod:`tracking.controllers.cec.guidance`; d = 0 is the report's cost).
 
     The dynamics are the plant's prediction model ``model`` (:mod:`tracking.plants.prediction`):
-    e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Stage t keeps ``policy.stage_pad(t)``
-    (footprint, margin and chance tightening, :class:`ClearancePolicy`) from every obstacle
+    e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1}. Stage t keeps ``policy.stage_pads(t)``
+    (footprint, margin and chance tightening, capped where a passage the robot fits
+    through would close, :class:`ClearancePolicy`) from every obstacle
     and wall. With ``path_points`` > 0 the swept path of each step up to the last
     constrained stage is covered too, with ``chord_pad`` (the model's largest path-to-chord
     distance) added: obstacles at ``path_points`` points of the step's chord, walls at the
     stages (the chord's ends; a half-plane keeps the chord inside when it keeps its ends, so
     the path stays inside when the ends keep ``chord_pad`` more)."""
 
-    def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel):
+    def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel,
+                 value: ValueTable | None = None):
         self.T = T = options.horizon
-        self.options, self.model = options, model
+        self.options, self.model, self.value = options, model, value
+        self.obstacles = scenario.arena.obstacles
         self.policy = ClearancePolicy.from_options(scenario, cec=options)
         last = T if options.constrain_final or T == 1 else T - 1
         self.stages = list(range(1, last + 1))
         S = len(self.stages)
         self.nu, self.ne, self.ns = 2 * T, 3 * T, S
-        self.nw = self.nu + self.ne + self.ns
+        self.nb = S  # the tightening band's slacks, one per constrained stage
+        self.nw = self.nu + self.ne + self.ns + self.nb
 
         U = ca.SX.sym("u", 2, T)
         E = ca.SX.sym("e", 3, T)
         s = ca.SX.sym("s", S)
+        band = ca.SX.sym("b", S)
         e0 = ca.SX.sym("e0", 3)
         ref = ca.SX.sym("ref", 3, T + 1)
         u_prev = ca.SX.sym("u_prev", 2)
-        self.w = ca.vertcat(ca.vec(U), ca.vec(E), s)
-        self.p = ca.vertcat(e0, ca.vec(ref), u_prev)
+        offsets = ca.SX.sym("d", 2, T)
+        self._value = ca.SX.sym("value", ValueTable.N_PARAMS)
+        # Obstacle slots: centre, radius and narrowest passage of the K obstacles nearest
+        # the robot (all of them when there are at most cec.max_obstacles), parameters.
+        n_obs = len(scenario.arena.obstacles)
+        self.K = K = min(n_obs, options.max_obstacles)
+        self._slots = ca.SX.sym("obstacles", 4, K)
+        self._wall_gaps = ca.SX.sym("wall_gaps", 4)  # each wall's narrowest passage
+        self.w = ca.vertcat(ca.vec(U), ca.vec(E), s, band)
+        self.p = ca.vertcat(e0, ca.vec(ref), u_prev, ca.vec(offsets), self._value,
+                            ca.vec(self._slots), self._wall_gaps)
+        self.np = self.p.shape[0]
         errs = [e0] + [E[:, t] for t in range(T)]
+        # The cost's errors: positions from the virtual targets r_t - d_t.
+        cost_errs = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
 
-        self.f = self._cost(scenario, errs, U, s)
+        self.f = self._cost(scenario, cost_errs, U, s, band)
         n_path = options.path_points if options.path_points >= 0 else int(model.swept)
         self.path_points = n_path
         # The swept path of step t is kept clear through points of its chord, with the
@@ -59,10 +81,11 @@ class CecProblem:
         # decision variables: the exact path points stall qrqp, measured).
         self.chord_pad = model.chord_deviation(scenario.dt, scenario.robot.u_min,
                                                scenario.robot.u_max) if n_path else 0.0
+        self.gaps, self.wall_gaps = self.policy.passage_gaps(scenario.arena, self.chord_pad)
         dyn, inside = self._dynamics(scenario, errs, E, U, ref, u_prev, n_path)
-        cons = self._positions(scenario, errs, ref, inside, s)
+        cons = self._positions(scenario, errs, ref, inside, s + band)
         self.n_dyn = 3 * T
-        self.n_per_stage = 4 + (1 + n_path) * len(scenario.arena.obstacles)
+        self.n_per_stage = 4 + (1 + n_path) * K
         self.g = g = ca.vertcat(*dyn, *cons)
         self.ng = g.shape[0]
         self._bounds(scenario)
@@ -70,15 +93,21 @@ class CecProblem:
         self._objective = ca.Function("cec_f", [self.w, self.p], [self.f])
         self._constraints = ca.Function("cec_g", [self.w, self.p], [g])
 
-    def _cost(self, scenario: Scenario, errs: list, U: ca.SX, s: ca.SX) -> ca.SX:
-        """Σ γ^t ℓ(e_t, u_t) + q_T(e_T) + ρ·Σ s (the shared stage and terminal costs)."""
+    def _cost(self, scenario: Scenario, errs: list, U: ca.SX, s: ca.SX,
+              band: ca.SX) -> ca.SX:
+        """Σ γ^t ℓ(e_t, u_t) + q_T(e_T) + ρ·Σ s (the shared stage and terminal costs);
+        with GPI's value table, γ^T·V_{k+T}(e_T) in place of q_T."""
         c, T = scenario.cost, self.T
         Q, R = c.Q_matrix, c.R_matrix
-        f = terminal_cost(errs[T], Q, c.q, c.heading)
+        if self.value is not None:
+            f = c.gamma**T * ValueTable.cost(self._value, errs[T])
+        else:
+            f = terminal_cost(errs[T], Q, c.q, c.heading)
         for t in range(T):
             f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R, c.heading)
         if self.ns:
             f += self.options.slack_penalty * ca.sum1(s)
+            f += self.options.chance_penalty * ca.sum1(band)
         return f
 
     def _dynamics(self, scenario: Scenario, errs: list, E: ca.SX, U: ca.SX, ref: ca.SX,
@@ -99,23 +128,42 @@ class CecProblem:
     def _positions(self, scenario: Scenario, errs: list, ref: ca.SX, inside: list,
                    s: ca.SX) -> list:
         """Per constrained stage (``n_per_stage`` rows, each >= 0): the four walls, every
-        obstacle, then every obstacle at each chord point of the step ending there."""
+        obstacle slot, then every slot at each chord point of the step ending there. A
+        slot's (and a wall's) pad is :meth:`ClearancePolicy.passage_pad` of the stage's pad
+        and its narrowest passage near the robot (parameters, as the slot's obstacle is)."""
         xmin, xmax, ymin, ymax = scenario.arena.bounds
-        obstacles = scenario.arena.obstacles
+        slots = self._slots
+        bulge = self.chord_pad
+        rho = self.policy.radius + bulge
         cons = []
+        def padded(pad: float, gap: ca.SX) -> ca.SX:  # ClearancePolicy.passage_pad
+            cap = rho + PASSAGE_SHARE * (gap / 2.0 - rho) - bulge
+            return ca.if_else(pad + bulge >= gap / 2.0, cap, pad)
+
         for i, t in enumerate(self.stages):
             pad = self.policy.stage_pad(t)
-            wall = pad + self.chord_pad  # the path bulges up to chord_pad past the chord
+            # the path bulges up to chord_pad past the chord
+            wall = [padded(pad, self._wall_gaps[w]) + bulge for w in range(4)]
             x, y = errs[t][0] + ref[0, t], errs[t][1] + ref[1, t]
-            cons += [x - (xmin + wall) + s[i], (xmax - wall) - x + s[i],
-                     y - (ymin + wall) + s[i], (ymax - wall) - y + s[i]]
-            cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - (r + pad) + s[i]
-                     for cx, cy, r in obstacles]
+            cons += [x - (xmin + wall[0]) + s[i], (xmax - wall[1]) - x + s[i],
+                     y - (ymin + wall[2]) + s[i], (ymax - wall[3]) - y + s[i]]
+            keep = []  # each slot's clearance from the centre: radius + pad
+            for j in range(self.K):
+                cx, cy, r, gap = slots[0, j], slots[1, j], slots[2, j], slots[3, j]
+                keep.append((cx, cy, r + padded(pad, gap)))
+            cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - k + s[i] for cx, cy, k in keep]
             for q in inside[t - 1]:  # the swept path of the step that ends at stage t
                 cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2)
-                         - (r + pad + self.chord_pad) + s[i]
-                         for cx, cy, r in obstacles]
+                         - (k + self.chord_pad) + s[i] for cx, cy, k in keep]
         return cons
+
+    def slot_values(self, ids: np.ndarray, gaps: np.ndarray | None = None) -> np.ndarray:
+        """The slots' parameters (4, K) for the obstacles ``ids`` (K indices into the
+        scenario's obstacles), with their passage ``gaps`` (all obstacles'; None: every
+        passage of the arena, :meth:`ClearancePolicy.passage_gaps`)."""
+        gaps = self.gaps if gaps is None else gaps
+        obs = np.asarray(self.obstacles, float).reshape(-1, 3)[ids]
+        return np.column_stack([obs, np.minimum(gaps[ids], FAR)]).T
 
     def _bounds(self, scenario: Scenario) -> None:
         """g: dynamics = 0, inequalities >= 0; w: the control box, slacks >= 0."""
@@ -123,13 +171,31 @@ class CecProblem:
         n_ineq = self.ng - self.n_dyn
         self.lbg = np.zeros(self.ng)
         self.ubg = np.concatenate([np.zeros(self.n_dyn), np.full(n_ineq, np.inf)])
+        self.band_max = np.array([self.policy.tightening(t) for t in self.stages])
         self.lbx = np.concatenate([np.tile(robot.u_min, T), np.full(3 * T, -np.inf),
-                                   np.zeros(S)])
-        self.ubx = np.concatenate([np.tile(robot.u_max, T), np.full(3 * T + S, np.inf)])
+                                   np.zeros(2 * S)])
+        self.ubx = np.concatenate([np.tile(robot.u_max, T), np.full(3 * T + S, np.inf),
+                                   self.band_max])
 
     def tightening(self, t: int) -> float:
         """The chance tightening at stage t [m] (:meth:`ClearancePolicy.tightening`)."""
         return self.policy.tightening(t)
+
+    def parameters(self, e0: np.ndarray, ref: np.ndarray, u_prev: np.ndarray,
+                   offsets: np.ndarray | None = None, value: np.ndarray | None = None,
+                   slots: np.ndarray | None = None,
+                   wall_gaps: np.ndarray | None = None) -> np.ndarray:
+        """The parameter vector ``p`` of the measured error, the window (T+1, 3), the last
+        command, the target offsets d_1..d_T (T, 2; zero when None), the terminal value's
+        model (:meth:`ValueTable.model`; zero when None), the obstacle slots
+        (:meth:`slot_values`; the first K obstacles when None) and the walls' passage gaps
+        (every passage of the arena when None)."""
+        d = np.zeros(2 * self.T) if offsets is None else np.asarray(offsets, float).ravel()
+        v = np.zeros(ValueTable.N_PARAMS) if value is None else value
+        if slots is None:
+            slots = self.slot_values(np.arange(self.K))
+        walls = np.minimum(self.wall_gaps if wall_gaps is None else wall_gaps, FAR)
+        return np.concatenate([e0, ref.ravel(), u_prev, d, v, slots.T.ravel(), walls])
 
     def objective(self, w: np.ndarray, p: np.ndarray) -> float:
         """The NLP's cost at ``w`` for parameters ``p``."""
@@ -145,15 +211,23 @@ class CecProblem:
         w = w.copy()
         if not self.ns:
             return w
-        w[self.nu + self.ne:] = 0.0
+        i = self.nu + self.ne
+        w[i:i + self.ns] = 0.0
+        w[i + self.ns:] = self.band_max  # the band in use: the hard slack's least
         g = self.constraints(w, p)[self.n_dyn:].reshape(-1, self.n_per_stage)
-        w[self.nu + self.ne:] = np.maximum(0.0, -g.min(axis=1))
+        w[i:i + self.ns] = np.maximum(0.0, -g.min(axis=1))
         return w
 
     def split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w``."""
-        return (w[:self.nu].reshape(self.T, 2), w[self.nu:self.nu + self.ne].reshape(self.T, 3),
-                w[self.nu + self.ne:])
+        """Controls (T, 2), predicted errors e_1..e_T (T, 3) and slacks of ``w`` (the
+        band's are :meth:`band`)."""
+        i = self.nu + self.ne
+        return (w[:self.nu].reshape(self.T, 2), w[self.nu:i].reshape(self.T, 3),
+                w[i:i + self.ns])
+
+    def band(self, w: np.ndarray) -> np.ndarray:
+        """The tightening band's slacks of ``w`` (one per constrained stage)."""
+        return w[self.nu + self.ne + self.ns:]
 
     def positions(self, w: np.ndarray, ref: np.ndarray, e0: np.ndarray) -> np.ndarray:
         """Predicted positions p_0..p_T (T+1, 2) of ``w`` for the window ``ref``."""

@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from tracking.controllers.cec import compiled
+from tracking.controllers.cec.cost_to_go import value_table_for
 from tracking.controllers.cec.options import CecOptions
 from tracking.controllers.cec.problem import CecProblem
 from tracking.plants.prediction import EulerModel, PlantModel
@@ -156,7 +157,8 @@ def build_solvers(scenario: Scenario, options: CecOptions,
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = CecSolvers(CecProblem(scenario, options, model))
+        value = value_table_for(scenario) if options.cost_to_go == "gpi" else None
+        _CACHE[key] = CecSolvers(CecProblem(scenario, options, model, value))
     return _CACHE[key]
 
 
@@ -205,7 +207,8 @@ class SolvePolicy:
             poses.append(self.model.step(poses[-1], U[t], prev, sc.dt))
             prev = U[t]
         poses = np.array(poses)
-        w = np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(), np.zeros(pb.ns)])
+        w = np.concatenate([U.ravel(), (poses[1:] - ref[1:]).ravel(),
+                            np.zeros(pb.ns + pb.nb)])
         return pb.with_feasible_slacks(w, p)
 
     def shifted(self, ref: np.ndarray, e0_heading: float | None,
@@ -223,9 +226,11 @@ class SolvePolicy:
         if e0_heading is not None:  # stay on the 2π branch of the measured heading error
             E_new[:, 2] += 2 * np.pi * np.round((e0_heading - (poses[0, 2] - ref[0, 2]))
                                                 / (2 * np.pi))
-        w = np.concatenate([_shift(U).ravel(), E_new.ravel(), _shift(s)])
+        band = np.minimum(_shift(pb.band(self.w)), pb.band_max)  # a stage's own bound
+        w = np.concatenate([_shift(U).ravel(), E_new.ravel(), _shift(s), band])
         lu, le, ls = pb.split(self.lam_x)
-        lam_x = np.concatenate([_shift(lu).ravel(), le.ravel(), _shift(ls)])
+        lam_x = np.concatenate([_shift(lu).ravel(), le.ravel(), _shift(ls),
+                                _shift(pb.band(self.lam_x))])
         dyn = self.lam_g[:pb.n_dyn].reshape(pb.T, 3)
         cons = self.lam_g[pb.n_dyn:].reshape(-1, pb.n_per_stage)
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])

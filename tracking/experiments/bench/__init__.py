@@ -18,8 +18,11 @@ from tracking.core.files import check_outputs, write_json_atomic
 from tracking.experiments.arguments import set_pairs
 from tracking.experiments.bench.safety import (
     REGRESSION_SET,
+    SETS,
     SafetyBench,
     markdown_table,
+    per_scenario,
+    per_scenario_table,
     result_json,
     run_tasks,
     scenario_files,
@@ -64,6 +67,9 @@ def register_safety(sub) -> None:
     src.add_argument("--scenarios", metavar="DIR",
                      help="a folder of scenario files (default: the regression set, "
                      "tracking/scenarios/generated)")
+    src.add_argument("--set-name", choices=sorted(SETS), metavar="NAME",
+                     help="a committed set: regression (tracking/scenarios/generated, the "
+                     "default) or held-out (tracking/scenarios/held-out, never tuned on)")
     src.add_argument("--generate", type=int, metavar="N",
                      help="generate N scenarios (seed --generate-seed) and run those")
     p.add_argument("--generate-seed", type=int, default=0, metavar="S")
@@ -117,18 +123,26 @@ def cmd_safety(args: argparse.Namespace) -> int:
             bar.close()
     summary = summarize(rows)
     print(markdown_table(summary))
+    pairs = per_scenario(rows)
+    if pairs:
+        print()
+        print(per_scenario_table(pairs))
     failed = [r for r in rows if r.get("status") != "ok"]
     for r in failed[:5]:
         print(f"failed: {Path(r['scenario']).name} {r['controller']}/{r['sim']} seed "
               f"{r['seed']}: {r.get('error', '')}")
     if args.json:
-        write_json_atomic(args.json, result_json(bench, summary, rows))
+        write_json_atomic(args.json, {**result_json(bench, summary, rows),
+                                      "per_scenario": pairs})
     return 0
 
 
 def _scenarios(args: argparse.Namespace, tmp: Path) -> tuple[list[str], str]:
     """The scenario files to run (generated into ``tmp`` with ``--generate``) and how to
     name them in the header line."""
+    if args.set_name is not None:
+        scenarios = scenario_files(SETS[args.set_name])
+        return scenarios, f"{len(scenarios)} from the {args.set_name} set"
     if args.generate is None:
         scenarios = scenario_files(args.scenarios or REGRESSION_SET)
         return scenarios, f"{len(scenarios)} from {args.scenarios or 'the regression set'}"

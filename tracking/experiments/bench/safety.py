@@ -26,9 +26,11 @@ from tracking.experiments.arguments import check_option_sets, parse_sets
 from tracking.experiments.executor import Executor
 from tracking.experiments.sweep import execute
 from tracking.experiments.sweep.spec import Task
+from tracking.problem.generate import HELD_OUT_SET, REGRESSION_SET
 from tracking.problem.scenario import load_scenario
 
-REGRESSION_SET = Path(__file__).resolve().parents[2] / "scenarios" / "generated"
+# The committed sets, by the name ``--set-name`` takes.
+SETS = {"regression": REGRESSION_SET, "held-out": HELD_OUT_SET}
 
 
 def scenario_files(folder: str | Path) -> list[str]:
@@ -174,6 +176,58 @@ def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def per_scenario(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per plant, filter setting and scenario: each controller's mean tracking_error and
+    runs with a collision over the seeds, and CEC's mean over GPI's (``cec_over_gpi``)
+    where both ran; empty when only one controller ran."""
+    groups: dict[tuple, dict[str, list[dict[str, Any]]]] = {}
+    for r in rows:
+        if r.get("status") == "ok":
+            key = (r["sim"], _filter_of(r), Path(r["scenario"]).stem)
+            groups.setdefault(key, {}).setdefault(r["controller"], []).append(r)
+    if len({c for g in groups.values() for c in g}) < 2:
+        return []
+    out = []
+    for (sim, filt, scenario), by_ctrl in sorted(groups.items()):
+        means = {c: statistics.fmean(float(r["tracking_error"]) for r in rs)
+                 for c, rs in sorted(by_ctrl.items())}
+        hits = {c: sum(r["collisions"] > 0 for r in rs) for c, rs in sorted(by_ctrl.items())}
+        ratio = (means["cec"] / means["gpi"] if "cec" in means and means.get("gpi")
+                 else None)
+        out.append({"sim": sim, "filter": filt, "scenario": scenario,
+                    "mean_tracking_error": means, "runs_with_collision": hits,
+                    "cec_over_gpi": ratio})
+    return out
+
+
+def per_scenario_table(pairs: Sequence[dict[str, Any]]) -> str:
+    """:func:`per_scenario` as a Markdown table, with CEC/GPI's median ratio and count of
+    scenarios CEC tracks better on, per plant and filter setting."""
+    ctrls = sorted({c for p in pairs for c in p["mean_tracking_error"]})
+    head = ["plant", "filter", "scenario", *(f"{c} tracking_error" for c in ctrls)]
+    ratio = any(p["cec_over_gpi"] is not None for p in pairs)
+    head += ["CEC / GPI"] if ratio else []
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in pairs:
+        cells = [p["sim"], "on" if p["filter"] else "off", p["scenario"]]
+        for c in ctrls:
+            v, hit = p["mean_tracking_error"].get(c), p["runs_with_collision"].get(c, 0)
+            cells.append("–" if v is None else f"{v:.1f}" + (f" ({hit} hit)" if hit else ""))
+        if ratio:
+            cells.append(_f(p["cec_over_gpi"], 2))
+        lines.append("| " + " | ".join(cells) + " |")
+    if ratio:
+        for sim, filt in sorted({(p["sim"], p["filter"]) for p in pairs}):
+            rs = [p["cec_over_gpi"] for p in pairs if (p["sim"], p["filter"]) == (sim, filt)
+                  and p["cec_over_gpi"] is not None]
+            if rs:
+                lines.append(f"\n{sim}, filter {'on' if filt else 'off'}: CEC / GPI median "
+                             f"{statistics.median(rs):.2f}, mean {statistics.fmean(rs):.2f}, "
+                             f"max {max(rs):.2f}; CEC better on {sum(r < 1 for r in rs)} "
+                             f"of {len(rs)} scenarios")
+    return "\n".join(lines)
+
+
 def result_json(bench: SafetyBench, summary: list[dict[str, Any]],
                 rows: list[dict[str, Any]]) -> dict[str, Any]:
     return {"scenarios": [Path(s).name for s in bench.scenarios],
@@ -185,5 +239,6 @@ def result_json(bench: SafetyBench, summary: list[dict[str, Any]],
                        for r in rows if r.get("status") != "ok"]}
 
 
-__all__ = ["REGRESSION_SET", "SafetyBench", "markdown_table", "result_json", "run_tasks",
-           "scenario_files", "split_sets", "summarize"]
+__all__ = ["REGRESSION_SET", "SETS", "SafetyBench", "markdown_table", "per_scenario",
+           "per_scenario_table", "result_json", "run_tasks", "scenario_files", "split_sets",
+           "summarize"]

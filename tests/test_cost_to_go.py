@@ -1,0 +1,204 @@
+"""CEC beyond its horizon and in narrow passages: the pads that keep a passage the robot
+fits through open, the geodesic cost-to-go and GPI's value as the terminal cost. Real
+CasADi solves on the real kinematic simulator; distances checked against geometry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tracking.controllers import make_controller
+from tracking.controllers.cec import CecOptions
+from tracking.controllers.cec.cost_to_go import ValueTable
+from tracking.controllers.cec.guidance import DETOUR, Geodesic
+from tracking.controllers.clearance import PASSAGE_SHARE, ClearancePolicy
+from tracking.controllers.gpi.grid import Grid
+from tracking.controllers.gpi.policy_file import PolicyData
+from tracking.core.errors import OptionError
+from tracking.experiments.run import run
+from tracking.plants.kinematic import KinematicSimulator
+from tracking.problem.scenario import load_scenario
+
+# A 1.5 m circle whose right side runs up between two obstacles 0.25 m apart: CEC's
+# stage pads (0.15 m and more) would close the gap for a point robot.
+CORRIDOR = """
+name = "corridor"
+[time]
+duration = 30.0
+[robot]
+start = [1.5, -1.2, 1.5708]
+[reference]
+kind = "circle"
+center = [0.0, 0.0]
+radius = 1.5
+speed = 0.12
+phase = -0.4
+[arena]
+obstacles = [[1.075, 0.0, 0.3], [1.925, 0.0, 0.3]]
+"""
+
+
+def _gap_crossings(states: np.ndarray) -> int:
+    """Steps whose move crosses the line y = 0 between the two obstacles' surfaces."""
+    y0, y1 = states[:-1, 1], states[1:, 1]
+    cross = (y0 < 0) & (y1 >= 0)
+    s = -y0[cross] / (y1[cross] - y0[cross])
+    x = states[:-1, 0][cross] + s * (states[1:, 0][cross] - states[:-1, 0][cross])
+    return int(np.sum((x > 1.375) & (x < 1.625)))
+
+
+def test_pads_open_a_passage_the_robot_fits_through_and_only_there(write_scenario):
+    sc = load_scenario(write_scenario(CORRIDOR))
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions())
+    gap = 0.25
+    cap = sc.robot.radius + PASSAGE_SHARE * (gap / 2 - sc.robot.radius)
+    for t in range(1, 10):
+        obstacles, walls = policy.stage_pads(t, sc.arena)
+        assert policy.stage_pad(t) >= gap / 2  # the uncapped pads close it ...
+        assert obstacles == pytest.approx([cap, cap])  # ... the capped ones leave a lane
+        assert 2 * obstacles.max() < gap
+        assert np.allclose(walls, policy.stage_pad(t))  # the walls are far: untouched
+    default = load_scenario("lissajous")
+    pol = ClearancePolicy.from_options(default, cec=CecOptions())
+    for t in range(1, 10):  # no passage the default's pads close: all as before
+        obstacles, walls = pol.stage_pads(t, default.arena)
+        assert np.allclose(obstacles, pol.stage_pad(t)) and np.allclose(walls, pol.stage_pad(t))
+
+
+def test_a_gap_narrower_than_the_robot_stays_closed(write_scenario):
+    sc = load_scenario(write_scenario(CORRIDOR.replace(
+        "[robot]", "[robot]\nradius = 0.15")))  # 0.25 m < 2 × 0.15 m: it does not fit
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions())
+    gaps, _ = policy.passage_gaps(sc.arena)
+    assert np.all(gaps > 2 * sc.robot.radius)  # the 0.25 m gap is not one of them
+    obstacles, _ = policy.stage_pads(1, sc.arena)
+    assert np.allclose(obstacles, policy.stage_pad(1))
+
+
+def test_cec_drives_through_a_passage_narrower_than_its_pads(write_scenario):
+    """Noise off, CEC follows the circle up through the 0.25 m gap without touching
+    either obstacle. Its swept path is checked (``path_points`` = 2), so it cannot hop
+    over the gap between two samples: with the uncapped pads it went around instead
+    (no crossing, tracking_error 58, measured), with the capped ones it tracks (8.6)."""
+    sc = load_scenario(write_scenario(CORRIDOR))
+    ctrl = make_controller("cec", {"path_points": 2})
+    result = run(sc, KinematicSimulator(sc, noise=False), ctrl, seed=0)
+    assert result.metrics["collisions"] == 0
+    assert _gap_crossings(result.states) == 1
+    assert result.metrics["min_clearance"] > 0.0
+    assert result.metrics["tracking_error"] < 10.0
+
+
+def test_geodesic_distance_matches_the_shortest_way_around_a_circle(write_scenario):
+    sc = load_scenario(write_scenario("""
+name = "one"
+[arena]
+obstacles = [[0.0, 0.0, 1.0]]
+"""))
+    pad = 0.2
+    geo = Geodesic(sc, pad, resolution=0.05)
+    R = 1.0 + pad
+    p, r = np.array([0.0, -1.5]), np.array([0.0, 1.5])
+    assert not geo.visible(p, r)
+    # Tangent, arc, tangent: the taut string around the inflated circle, 34 % longer
+    # than the straight line (over DETOUR).
+    tangent = math.sqrt(1.5**2 - R**2)
+    arc = R * (math.pi - 2 * math.acos(R / 1.5))
+    exact = 2 * tangent + arc
+    assert exact > (1 + DETOUR) * 3.0
+    target = geo.target(p, r)
+    assert target is not None
+    assert np.linalg.norm(target - p) == pytest.approx(exact, rel=0.03)
+    # The first leg is a tangent to the inflated circle: its line misses it by < 1 cell.
+    u = (target - p) / np.linalg.norm(target - p)
+    miss = abs(u[0] * -p[1] - u[1] * -p[0])  # the centre's distance from the line along u
+    assert miss == pytest.approx(R, abs=0.05)
+    # Where the line of sight is clear there is no virtual target and no offset.
+    q = np.array([2.0, -1.5])
+    assert geo.visible(p, q) and geo.target(p, q) is None
+    offsets = geo.offsets(np.array([p, p]), np.array([q, r]))
+    assert np.all(offsets[0] == 0) and np.any(offsets[1] != 0)
+    # A detour under DETOUR (round the obstacle's side): no target either.
+    side = np.array([1.25, 1.2])
+    assert not geo.visible(p, side) and geo.target(p, side) is None
+
+
+def _fake_policy(fn) -> PolicyData:
+    x = np.linspace(-1.5, 1.5, 31)
+    th = np.linspace(-np.pi, np.pi, 22, endpoint=False)
+    grid = Grid(x=x, y=x, theta=th, v=np.array([0.0, 1.0]), w=np.array([-1.0, 1.0]),
+                period=4, periodic=True)
+    X, Y, TH = np.meshgrid(x, x, th, indexing="ij")
+    values = np.stack([fn(X, Y, TH) + k for k in range(4)])
+    return PolicyData(grid=grid, values=values, policy=np.zeros(values.shape, np.int16),
+                      far_value=np.full(5, 1e3), terminal_value=values[0],
+                      fingerprint="", solver_options={}, info={})
+
+
+def test_the_value_model_is_the_local_quadratic_of_gpis_values():
+    """On values that are a quadratic (plus the slice number), the model recovers it: its
+    gradient and curvature at ē, and its value there, for the slice of the step."""
+    table = ValueTable(_fake_policy(lambda x, y, t: 3 * x**2 + 2 * y**2 + x * y
+                                    + 0.5 * (1 - np.cos(t)) + x))
+    e_bar = np.array([0.3, -0.2, 0.1])
+    params = table.model(6, e_bar)  # step 6: slice 2 of 4
+    assert params[:3] == pytest.approx(e_bar)
+    x, y = 0.3, -0.2
+    c = 3 * x**2 + 2 * y**2 + x * y + 0.5 * (1 - np.cos(0.1)) + x + 2
+    assert params[3] == pytest.approx(c, abs=0.02)  # linear interpolation's bias
+    assert params[4:6] == pytest.approx([6 * x + y + 1, 4 * y + x], abs=0.05)
+    H = params[7:].reshape(3, 3)
+    assert H[:2, :2].ravel() == pytest.approx([6, 1, 1, 4], abs=0.3)
+    assert np.all(np.linalg.eigvalsh(H) > 0)  # convex, however V bends
+
+
+def test_cost_to_go_options_run_and_bad_ones_are_refused(write_scenario):
+    with pytest.raises(OptionError, match="cost_to_go"):
+        CecOptions(cost_to_go="dijkstra")
+    with pytest.raises(OptionError, match="guidance_resolution"):
+        CecOptions(guidance_resolution=0.0)
+    sc = load_scenario("lissajous", {"time.duration": 8.0})
+    for kind in ("geodesic", "gpi"):
+        ctrl = make_controller("cec", {"cost_to_go": kind})
+        result = run(sc, KinematicSimulator(sc, noise=False), ctrl, seed=0)
+        assert result.controller_info["cost_to_go"] == kind
+        assert result.metrics["collisions"] == 0
+        assert result.metrics["tracking_error"] < 40.0  # 16 steps from an offset start
+
+
+def test_the_nlp_constrains_the_nearest_obstacles_in_a_fixed_number_of_slots():
+    """With 30 obstacles and ``max_obstacles`` = 4 the NLP has 4 obstacle slots per stage;
+    each step fills them with the 4 obstacles nearest the robot (one that stays among them
+    keeps its slot), and the run, noise off, touches none of the 30."""
+    rng = np.random.default_rng(3)
+    obstacles = []
+    while len(obstacles) < 30:  # small ones off the circle of radius 1.5 the robot tracks
+        c = rng.uniform(-2.7, 2.7, 2)
+        if abs(np.hypot(*c) - 1.5) > 0.35 and all(np.hypot(*(c - o[:2])) > 0.3
+                                                   for o in obstacles):
+            obstacles.append([round(float(c[0]), 3), round(float(c[1]), 3), 0.08])
+    sc = load_scenario("circle", {"arena.obstacles": obstacles, "time.duration": 20.0})
+    ctrl = make_controller("cec", {"max_obstacles": 4})
+    ctrl.reset(sc)
+    assert ctrl.problem.K == 4 and ctrl.problem.n_per_stage == 4 + 4
+    seen = []
+    orig = ctrl._slots
+
+    def spy(state, gaps):
+        values = orig(state, gaps)
+        clear = sc.arena.clearances(state[:2])[:30]
+        assert set(ctrl._slot_ids) == set(np.argsort(clear)[:4].tolist())
+        seen.append(list(ctrl._slot_ids))
+        return values
+
+    ctrl._slots = spy
+    result = run(sc, KinematicSimulator(sc, noise=False), ctrl, seed=0)
+    assert result.metrics["collisions"] == 0
+    assert len({tuple(s) for s in seen}) > 3  # the slots followed the robot round
+    for s0, s1 in zip(seen, seen[1:], strict=False):  # one obstacle swapped: one slot moved
+        if len(set(s0) - set(s1)) == 1:
+            assert sum(a != b for a, b in zip(s0, s1, strict=True)) == 1
+    assert result.controller_info["obstacle_slots"] == 4
+    assert result.metrics["tracking_error"] < 30.0
