@@ -41,8 +41,10 @@ The package, in the order a step uses it: :mod:`.options` (``CecOptions``),
 :mod:`.problem` (the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy:
 solver choice, warm start, retries, rescue, fallback), :mod:`.recovery` (the escape, the
 veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
-:mod:`.compiled` writes the NLP's functions as C, compiles and caches them on disk
-(``codegen=auto``; off by default: a new problem costs a compile of 30–160 s).
+:mod:`.guidance` (the geodesic cost-to-go) and :mod:`.cost_to_go` (GPI's value as the
+terminal cost) are the optional ``cost_to_go`` settings; :mod:`.compiled` writes the
+NLP's functions as C, compiles and caches them on disk (``codegen=auto``; off by
+default: a new problem costs a compile of 30–160 s).
 """
 
 from tracking.controllers.cec.controller import CecController
