@@ -9,6 +9,10 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# CEC's compiled solves (cec.codegen=auto: FATROP on the MuJoCo plant) cost ~30 s of
+# compile per new problem; the suite runs the interpreted functions, which give the same
+# iterates (tests/test_cec_compiled.py and tests/test_cec_fatrop.py check that, compiled).
+os.environ.setdefault("TRACKING_CEC_CODEGEN", "off")
 
 
 @pytest.fixture

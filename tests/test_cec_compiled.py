@@ -25,7 +25,9 @@ from tracking.problem.scenario import load_scenario
 # not needed: any model with an actuator response gives the RK4 NLP under test).
 MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
                          tau_max=0.645, k_v=0.0925, g_v=0.995, g_w=0.997, g_wv=0.0216)
-OPTIONS = CecOptions(horizon=1, codegen="auto")
+# IPOPT with every solver compiled (codegen=on); FATROP's compiled solve (codegen=auto's
+# default on this model) is tests/test_cec_fatrop.py's.
+OPTIONS = CecOptions(horizon=1, codegen="on", solver="ipopt")
 
 
 @pytest.fixture(scope="session")
@@ -64,9 +66,9 @@ def _recorded_calls(scenario, steps=12):
     ctrl.reset(scenario, MODEL)
     original = ctrl.solvers.call
 
-    def record(w0, p, lam_x0, lam_g0, rescue=False):
+    def record(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
         calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0), rescue))
-        return original(w0, p, lam_x0, lam_g0, rescue)
+        return original(w0, p, lam_x0, lam_g0, rescue, cold)
 
     ctrl.solvers.call = record
     state = sim.reset(3)

@@ -82,9 +82,10 @@ def error_step(e: Any, u: Any, ref: Any, ref_next: Any, dt: float, w: Any = None
 
 
 def position_cost(e: Any, Q: Any):
-    """p̃ᵀ Q p̃ for a 2×2 matrix ``Q`` given as nested numbers or an array."""
+    """p̃ᵀ Q p̃ for a 2×2 matrix ``Q`` given as nested numbers, an array or a CasADi
+    matrix (symbols: a parametric NLP)."""
     ex, ey = _split(e, 2)
-    Q = np.asarray(Q, dtype=float)
+    Q = Q if _is_symbolic(Q) else np.asarray(Q, dtype=float)
     return Q[0, 0] * ex * ex + (Q[0, 1] + Q[1, 0]) * ex * ey + Q[1, 1] * ey * ey
 
 

@@ -22,13 +22,14 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``sqp`` for the Euler step and ``ipopt`` for a
+Solvers (``solver``): ``auto`` (default) is ``sqp`` for the Euler step and ``fatrop`` for a
 model with an actuator response (MuJoCo's identified model), on whose QPs qrqp fails too
-often near obstacles. ``hessian``: exact (``auto``), or ``gauss-newton`` (the cost's own
-curvature: cheaper per iteration on the RK4 model, less robust).
-``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
-active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``ipopt`` — the
-report's solver on the same NLP. Both start from the previous primal-dual solution
+often near obstacles (``ipopt`` there with a Gauss-Newton Hessian). ``hessian``: exact
+(``auto``), or ``gauss-newton`` (the cost's own curvature: cheaper per iteration on the
+RK4 model, less robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
+active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the
+same NLP in its stage order (:mod:`.stagewise`) solved by FATROP; ``ipopt`` — the
+report's solver on the same NLP. All start from the previous primal-dual solution
 shifted by one step. Every call checks the solver's status. An iterate that stopped
 early (iteration limit, tiny step) but satisfies every constraint to ``feasibility_tol``
 is used and counted as inexact; anything else fails, and the step is retried: from a
@@ -42,9 +43,10 @@ The package, in the order a step uses it: :mod:`.options` (``CecOptions``),
 solver choice, warm start, retries, rescue, fallback), :mod:`.recovery` (the escape, the
 veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
 :mod:`.guidance` (the geodesic cost-to-go) and :mod:`.cost_to_go` (GPI's value as the
-terminal cost) are the optional ``cost_to_go`` settings; :mod:`.compiled` writes the
-NLP's functions as C, compiles and caches them on disk (``codegen=auto``; off by
-default: a new problem costs a compile of 30–160 s).
+terminal cost) are the optional ``cost_to_go`` settings; :mod:`.stagewise` orders the NLP
+stage by stage for FATROP; :mod:`.compiled` writes the NLP's functions as C, compiles and
+caches them on disk (``codegen=auto``, the default, compiles FATROP's: ~30 s once per new
+problem on MuJoCo).
 """
 
 from tracking.controllers.cec.controller import CecController

@@ -10,11 +10,13 @@ identified model's IPOPT solve (the Hessian of its RK4 steps dominates).
 
 The library is cached under ``$XDG_CACHE_HOME/tracking/cec/`` (``~/.cache/tracking/cec/``;
 ``TRACKING_CEC_CACHE`` names another directory), one file per key: a hash of the NLP's
-expression (its serialized cost and constraints, which hold the scenario, the options that
-shape the problem and the model's parameters), the solver plugin and Hessian that decide
-which derivative functions are generated, the compiler, its flags and the CasADi version.
-A fresh process with the same problem loads the file and compiles nothing; any change to
-the model or the problem is a new key, so a new file.
+expression (its serialized cost and constraints, which hold the options that shape the
+problem, the number of obstacle slots and the model's parameters; the scenario's own
+numbers, dt, costs, walls and pads, are parameters of the NLP, so scenarios of one shape
+share a library: the 61 committed scenarios need 6 on MuJoCo), the solver plugin and
+Hessian that decide which derivative functions are generated, the compiler, its flags and
+the CasADi version. A fresh process with the same problem loads the file and compiles
+nothing; any change to the model or the problem's shape is a new key, so a new file.
 
 The compiler is ``$TRACKING_CC`` if set, else ``gcc``, else ``cc``. When none is found
 (or it fails), CEC uses the interpreted functions and says so once per process, on the
@@ -45,6 +47,7 @@ COMPILER_ENV = "TRACKING_CC"
 CACHE_ENV = "TRACKING_CEC_CACHE"
 SWITCH_ENV = "TRACKING_CEC_CODEGEN"  # "off": no compiling in this process
 DEFAULT_COMPILERS = ("gcc", "cc")
+COMPILED_BY_DEFAULT = ("fatrop",)  # the plugins codegen=auto compiles
 
 _log = logging.getLogger("tracking")
 _warned: set[str] = set()  # the fallback's reasons already logged in this process
@@ -70,9 +73,12 @@ def find_compiler() -> str | None:
     return None
 
 
-def enabled(codegen: str) -> bool:
-    """Whether ``cec.codegen`` asks for compiled code in this process."""
-    return codegen != "off" and os.environ.get(SWITCH_ENV, "").lower() != "off"
+def enabled(codegen: str, plugin: str) -> bool:
+    """Whether ``cec.codegen`` asks for the solver ``plugin`` compiled in this process:
+    ``on`` every plugin, ``auto`` only FATROP (where compiling pays, see CecOptions)."""
+    if os.environ.get(SWITCH_ENV, "").lower() == "off":
+        return False
+    return codegen == "on" or (codegen == "auto" and plugin in COMPILED_BY_DEFAULT)
 
 
 def cache_key(problem: CecProblem, plugin: str, hessian: str, compiler: str) -> str:
@@ -128,5 +134,6 @@ def warn_once(reason: str) -> None:
     _warned.add(reason)
 
 
-__all__ = ["CACHE_ENV", "COMPILER_ENV", "FLAGS", "SWITCH_ENV", "cache_dir", "cache_key",
-           "compile_library", "enabled", "find_compiler", "library_path", "warn_once"]
+__all__ = ["CACHE_ENV", "COMPILED_BY_DEFAULT", "COMPILER_ENV", "FLAGS", "SWITCH_ENV",
+           "cache_dir", "cache_key", "compile_library", "enabled", "find_compiler",
+           "library_path", "warn_once"]

@@ -10,9 +10,9 @@ import numpy as np
 
 from tracking.core.errors import OptionError
 
-SOLVERS = ("auto", "sqp", "ipopt")
+SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
 HESSIANS = ("auto", "exact", "gauss-newton")
-CODEGENS = ("auto", "off")
+CODEGENS = ("auto", "on", "off")
 COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
 MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 
@@ -26,7 +26,7 @@ class CecOptions:
     # The obstacle distances: their meaning is ClearancePolicy's (controllers/clearance.py).
     margin: float = 0.15  # [m] the planning margin
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["auto", "sqp", "ipopt"] = "auto"  # sqp, or ipopt for an actuated model
+    solver: Literal["auto", "sqp", "ipopt", "fatrop"] = "auto"  # see the package docstring
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
     # model, less robust).
     hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
@@ -57,10 +57,11 @@ class CecOptions:
     # tracked 108 against 73 (measured), so the default stays hard.
     chance_penalty: float = 1e4
     # The NLP's functions as compiled C, cached on disk (controllers/cec/compiled.py):
-    # auto (where a C compiler is found and the Hessian is exact) or off (interpreted).
-    # Off by default: on MuJoCo a solve is ~1.5x faster, but a new problem (scenario,
-    # options, model) costs 30-160 s of compile (2 loaded cores); no gain on Euler.
-    codegen: Literal["auto", "off"] = "off"
+    # auto compiles where it pays, the FATROP solve of the identified model (2.6 against
+    # 9.3 ms a step interpreted on MuJoCo, for ~30 s of compile once per new problem); on
+    # compiles every solver (IPOPT ~1.5x faster on MuJoCo; no gain on the Euler model);
+    # off compiles nothing. Compiling needs a C compiler and the exact Hessian.
+    codegen: Literal["auto", "on", "off"] = "auto"
     # The cost-to-go: euclidean (the report's terminal cost), geodesic (the cost's targets
     # moved along the shortest path around a blocking obstacle, controllers/cec/guidance.py)
     # or gpi (GPI's value function as the terminal cost, controllers/cec/cost_to_go.py).
@@ -86,6 +87,9 @@ class CecOptions:
         if self.hessian not in HESSIANS:
             raise OptionError("hessian", f"must be one of {', '.join(HESSIANS)}, "
                               f"got {self.hessian!r}")
+        if self.solver == "fatrop" and self.hessian == "gauss-newton":
+            raise OptionError("hessian", "gauss-newton is not available with solver=fatrop "
+                              "(it takes the Lagrangian's Hessian)")
         if not np.isfinite(self.dual_tol):
             raise OptionError("dual_tol", f"must be a finite number, got {self.dual_tol}")
         if self.solver not in SOLVERS:

@@ -41,6 +41,7 @@ class CecProblem:
                  value: ValueTable | None = None):
         self.T = T = options.horizon
         self.options, self.model, self.value = options, model, value
+        self.scenario = scenario
         self.obstacles = scenario.arena.obstacles
         self.policy = ClearancePolicy.from_options(scenario, cec=options)
         last = T if options.constrain_final or T == 1 else T - 1
@@ -66,9 +67,13 @@ class CecProblem:
         self._slots = ca.SX.sym("obstacles", 4, K)
         self._wall_gaps = ca.SX.sym("wall_gaps", 4)  # each wall's narrowest passage
         self.w = ca.vertcat(ca.vec(U), ca.vec(E), s, band)
+        numbers = self._scenario_numbers(scenario, model)
         self.p = ca.vertcat(e0, ca.vec(ref), u_prev, ca.vec(offsets), self._value,
-                            ca.vec(self._slots), self._wall_gaps)
+                            ca.vec(self._slots), self._wall_gaps, numbers)
         self.np = self.p.shape[0]
+        # The parameters' symbols, for a second ordering of the same NLP (.stagewise).
+        self.symbols = {"e0": e0, "ref": ref, "u_prev": u_prev, "offsets": offsets,
+                        "dt": self._num["dt"]}
         errs = [e0] + [E[:, t] for t in range(T)]
         # The cost's errors: positions from the virtual targets r_t - d_t.
         cost_errs = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
@@ -90,21 +95,56 @@ class CecProblem:
         self.ng = g.shape[0]
         self._bounds(scenario)
         self.nlp = {"x": self.w, "p": self.p, "f": self.f, "g": g}
-        self._objective = ca.Function("cec_f", [self.w, self.p], [self.f])
-        self._constraints = ca.Function("cec_g", [self.w, self.p], [g])
+        fixed = self.fixed(self.nlp)
+        self._objective = ca.Function("cec_f", [self.w, self.p], [fixed["f"]])
+        self._constraints = ca.Function("cec_g", [self.w, self.p], [fixed["g"]])
+
+    def _scenario_numbers(self, scenario: Scenario, model: PlantModel) -> ca.SX:
+        """The scenario's numbers in the NLP as parameters (``_num``: their symbols,
+        ``number_values``: their values), so that the expression, and so its compiled
+        library (:mod:`.compiled`), is one for every scenario of the same shape: dt, Q, R,
+        q, the discounts γ^t, the walls, each constrained stage's pad, the footprint and
+        the swept path's chord bulge."""
+        c, T, opts = scenario.cost, self.T, self.options
+        n_path = opts.path_points if opts.path_points >= 0 else int(model.swept)
+        bulge = model.chord_deviation(scenario.dt, scenario.robot.u_min,
+                                      scenario.robot.u_max) if n_path else 0.0
+        values = {"dt": [scenario.dt], "Q": np.asarray(c.Q_matrix, float).ravel(),
+                  "R": np.asarray(c.R_matrix, float).ravel(), "q": [c.q],
+                  "discount": [c.gamma ** t for t in range(T + 1)],
+                  "bounds": list(scenario.arena.bounds),
+                  "pads": [self.policy.stage_pad(t) for t in self.stages],
+                  "radius": [self.policy.radius], "bulge": [bulge]}
+        self._num, parts = {}, []
+        for name, v in values.items():
+            sym = ca.SX.sym(name, len(v))
+            self._num[name] = sym.reshape((2, 2)).T if name in ("Q", "R") else sym
+            parts.append(sym)
+        self.number_values = np.concatenate([np.asarray(v, float) for v in values.values()])
+        self._numbers = ca.vertcat(*parts)
+        return self._numbers
+
+    def fixed(self, nlp: dict) -> dict:
+        """``nlp`` (this problem's, or its stage order's) with the scenario's numbers put
+        in as constants, which CasADi folds: the interpreted functions run ~7 % faster
+        than with them as parameters (kinematic plant, measured); the parameter vector
+        keeps its layout."""
+        sym, val = self._numbers, ca.DM(self.number_values)
+        f, g = ca.substitute([nlp["f"], nlp["g"]], [sym], [val])
+        return {**nlp, "f": f, "g": g}
 
     def _cost(self, scenario: Scenario, errs: list, U: ca.SX, s: ca.SX,
               band: ca.SX) -> ca.SX:
         """Σ γ^t ℓ(e_t, u_t) + q_T(e_T) + ρ·Σ s (the shared stage and terminal costs);
         with GPI's value table, γ^T·V_{k+T}(e_T) in place of q_T."""
-        c, T = scenario.cost, self.T
-        Q, R = c.Q_matrix, c.R_matrix
+        c, T, num = scenario.cost, self.T, self._num
+        Q, R, q, discount = num["Q"], num["R"], num["q"], num["discount"]
         if self.value is not None:
-            f = c.gamma**T * ValueTable.cost(self._value, errs[T])
+            f = discount[T] * ValueTable.cost(self._value, errs[T])
         else:
-            f = terminal_cost(errs[T], Q, c.q, c.heading)
+            f = terminal_cost(errs[T], Q, q, c.heading)
         for t in range(T):
-            f += c.gamma**t * stage_cost(errs[t], U[:, t], Q, c.q, R, c.heading)
+            f += discount[t] * stage_cost(errs[t], U[:, t], Q, q, R, c.heading)
         if self.ns:
             f += self.options.slack_penalty * ca.sum1(s)
             f += self.options.chance_penalty * ca.sum1(band)
@@ -118,7 +158,7 @@ class CecProblem:
         dyn, inside = [], []
         for t in range(self.T):
             pose = errs[t] + ref[:, t]
-            dyn.append(E[:, t] - (self.model.step(pose, U[:, t], prev[t], scenario.dt)
+            dyn.append(E[:, t] - (self.model.step(pose, U[:, t], prev[t], self._num["dt"])
                                   - ref[:, t + 1]))
             nxt = E[:, t] + ref[:, t + 1]
             inside.append([pose + (i / (n_path + 1)) * (nxt - pose)
@@ -131,17 +171,18 @@ class CecProblem:
         obstacle slot, then every slot at each chord point of the step ending there. A
         slot's (and a wall's) pad is :meth:`ClearancePolicy.passage_pad` of the stage's pad
         and its narrowest passage near the robot (parameters, as the slot's obstacle is)."""
-        xmin, xmax, ymin, ymax = scenario.arena.bounds
+        num = self._num
+        xmin, xmax, ymin, ymax = (num["bounds"][i] for i in range(4))
         slots = self._slots
-        bulge = self.chord_pad
-        rho = self.policy.radius + bulge
+        bulge = num["bulge"]
+        rho = num["radius"] + bulge
         cons = []
         def padded(pad: float, gap: ca.SX) -> ca.SX:  # ClearancePolicy.passage_pad
             cap = rho + PASSAGE_SHARE * (gap / 2.0 - rho) - bulge
             return ca.if_else(pad + bulge >= gap / 2.0, cap, pad)
 
         for i, t in enumerate(self.stages):
-            pad = self.policy.stage_pad(t)
+            pad = num["pads"][i]
             # the path bulges up to chord_pad past the chord
             wall = [padded(pad, self._wall_gaps[w]) + bulge for w in range(4)]
             x, y = errs[t][0] + ref[0, t], errs[t][1] + ref[1, t]
@@ -154,7 +195,7 @@ class CecProblem:
             cons += [ca.sqrt((x - cx) ** 2 + (y - cy) ** 2) - k + s[i] for cx, cy, k in keep]
             for q in inside[t - 1]:  # the swept path of the step that ends at stage t
                 cons += [ca.sqrt((q[0] - cx) ** 2 + (q[1] - cy) ** 2)
-                         - (k + self.chord_pad) + s[i] for cx, cy, k in keep]
+                         - (k + bulge) + s[i] for cx, cy, k in keep]
         return cons
 
     def slot_values(self, ids: np.ndarray, gaps: np.ndarray | None = None) -> np.ndarray:
@@ -195,7 +236,8 @@ class CecProblem:
         if slots is None:
             slots = self.slot_values(np.arange(self.K))
         walls = np.minimum(self.wall_gaps if wall_gaps is None else wall_gaps, FAR)
-        return np.concatenate([e0, ref.ravel(), u_prev, d, v, slots.T.ravel(), walls])
+        return np.concatenate([e0, ref.ravel(), u_prev, d, v, slots.T.ravel(), walls,
+                               self.number_values])
 
     def objective(self, w: np.ndarray, p: np.ndarray) -> float:
         """The NLP's cost at ``w`` for parameters ``p``."""

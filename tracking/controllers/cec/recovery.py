@@ -91,7 +91,7 @@ class Recovery:
         inside = self.scenario.arena.clearance(state[:2], self.policy.margin_pad) < 0.0
         for U in self.escape_guesses(state):
             w0 = solving.guess(e0, ref, p, u_prev, U)
-            cand = solving.attempt(w0, *solving.zeros(), p=p) if inside else None
+            cand = solving.attempt(w0, *solving.zeros(), p=p, cold=True) if inside else None
             # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
             # that satisfy every constraint): when the solver stops short from it (seen:
             # the iteration limit on every escape of a parked MuJoCo run), it is kept.

@@ -9,6 +9,7 @@ the previous plan shifted (a stop when there is none).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import casadi as ca
@@ -18,6 +19,7 @@ from tracking.controllers.cec import compiled
 from tracking.controllers.cec.cost_to_go import value_table_for
 from tracking.controllers.cec.options import CecOptions
 from tracking.controllers.cec.problem import CecProblem
+from tracking.controllers.cec.stagewise import StagewiseNlp
 from tracking.plants.prediction import EulerModel, PlantModel
 from tracking.problem.scenario import Scenario
 
@@ -28,6 +30,20 @@ RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_i
 # Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
 # not a 0.5 s stall (seen at 1000, the qrqp default).
 QP_MAX_ITER = 100
+# FATROP at a warm start: the previous solution is near the new one, so a small barrier
+# parameter and bound push start there (2.0 against 2.6 ms a step on recorded MuJoCo
+# states, compiled; 1e-4 and 1e-5 failed more warm solves on gen-11-006, measured); a
+# cold start keeps FATROP's defaults, with more iterations (FATROP_COLD_ITER: at 30,
+# 3-7 IPOPT rescues a run there, at 100 none). Its tolerance is FATROP's own
+# measure: at 1e-4 its plans cost 0.1-0.4 % more than IPOPT's at 1e-4 (the default tol),
+# at 1e-6 0.03 % less (measured on the same states).
+FATROP_WARM = {"mu_init": 1e-3, "bound_push": 1e-6}
+FATROP_TOL = 1e-6
+FATROP_COLD_ITER = 100
+# FATROP's return flag after its iteration limit. A cold start's iterate there is usable
+# when feasible (within 0.5 % of IPOPT's cost on the states where it stopped, measured);
+# a warm start's is not (up to 5x the cost): it is retried cold.
+FATROP_MAX_ITER = "1"
 # Solver statuses after which an iterate is usable if it is feasible (an early stop).
 _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
                 "Solved_To_Acceptable_Level"}
@@ -51,36 +67,58 @@ class CecSolvers:
         self._lbx, self._ubx = ca.DM(pb.lbx), ca.DM(pb.ubx)
         self._lbg, self._ubg = ca.DM(pb.lbg), ca.DM(pb.ubg)
         self._rescue: ca.Function | None = None
+        self.cold_solver: ca.Function | None = None  # the primary from a cold start
         self.solver_name = options.solver
         if options.solver == "auto":
             # qrqp's QPs on the identified model fail often enough near obstacles (retries,
-            # slow cold rescues, one seed in 20 touching C2, measured) that IPOPT, which
-            # solved every step of the same runs, is the default there.
-            self.solver_name = "ipopt" if pb.model.uses_previous_command else "sqp"
+            # slow cold rescues, one seed in 20 touching C2, measured) that an interior
+            # point method is the default there: FATROP on the stage-ordered NLP (9.3
+            # against IPOPT's 14.5 ms a step interpreted, 2.6 compiled; tracking 55.2
+            # against 53.9 over noisy seeds 0-4, 36.8 against 38.7 noise off, MuJoCo,
+            # measured), or IPOPT where the Hessian is Gauss-Newton's.
+            self.solver_name = "sqp"
+            if pb.model.uses_previous_command:
+                self.solver_name = "ipopt" if options.hessian == "gauss-newton" else "fatrop"
         # Gauss-Newton (the cost's curvature alone) is cheaper per iteration on the RK4
         # model (5.1 against 9.6 ms a step with IPOPT in MuJoCo) but failed a step and
         # tracked worse on one seed in three (measured): the default stays exact.
         self.hessian = "exact" if self._gn_hessian is None else "gauss-newton"
-        self.solver = (self._ipopt(options.warm_start, options.max_iter)
-                       if self.solver_name == "ipopt" else self._sqp(options))
+        # FATROP solves the same NLP in its stage order (.stagewise), exact Hessian only.
+        self.stagewise: StagewiseNlp | None = None
+        if self.solver_name == "fatrop":
+            self.stagewise = StagewiseNlp(pb, pb.scenario)
+            self.solver = self._fatrop(options, warm=options.warm_start)
+            self.cold_solver = self._fatrop(dataclasses.replace(
+                options, max_iter=max(options.max_iter, FATROP_COLD_ITER)), warm=False)
+        else:
+            self.solver = (self._ipopt(options.warm_start, options.max_iter)
+                           if self.solver_name == "ipopt" else self._sqp(options))
         self.last_solver = self.solver
 
-    def _nlpsol(self, name: str, plugin: str, opts: dict) -> ca.Function:
-        """The solver ``plugin`` on the NLP: on the cached compiled library (compiled
-        first if missing) when codegen is on, a compiler is found and the Hessian is
-        exact; else on the symbolic NLP."""
+    def _nlpsol(self, name: str, plugin: str, opts: dict,
+                source: CecProblem | StagewiseNlp | None = None,
+                codegen: bool = True) -> ca.Function:
+        """The solver ``plugin`` on the NLP of ``source`` (the problem by default): on the
+        cached compiled library (compiled first if missing; the scenario's numbers are its
+        parameters) when codegen is on, a compiler is found and the Hessian is exact;
+        else on the symbolic NLP with the scenario's numbers folded in."""
         start = time.perf_counter()
+        source = self.problem if source is None else source
         lib = None
-        if self._gn_hessian is None and compiled.enabled(self.problem.options.codegen):
-            lib = compiled.library_path(self.problem, plugin, self.hessian)
+        if (codegen and self._gn_hessian is None
+                and compiled.enabled(self.problem.options.codegen, plugin)):
+            lib = compiled.library_path(source, plugin, self.hessian)
         if lib is not None and lib.exists():
             solver = ca.nlpsol(name, plugin, str(lib), opts)
-        else:
-            solver = ca.nlpsol(name, plugin, self.problem.nlp, {**opts, "expand": True})
-            if lib is not None and compiled.compile_library(solver, lib):
+        elif lib is not None:  # the scenario's numbers as parameters: a library per shape
+            solver = ca.nlpsol(name, plugin, source.nlp, {**opts, "expand": True})
+            if compiled.compile_library(solver, lib):
                 solver = ca.nlpsol(name, plugin, str(lib), opts)
             else:
                 lib = None
+        if lib is None:
+            solver = ca.nlpsol(name, plugin, self.problem.fixed(source.nlp),
+                               {**opts, "expand": True})
         self.libraries[plugin] = None if lib is None else str(lib)
         self.build_s += time.perf_counter() - start
         return solver
@@ -88,7 +126,7 @@ class CecSolvers:
     @property
     def compiled(self) -> bool:
         """Whether the primary solver runs on compiled NLP functions."""
-        plugin = "ipopt" if self.solver_name == "ipopt" else "sqpmethod"
+        plugin = {"ipopt": "ipopt", "fatrop": "fatrop"}.get(self.solver_name, "sqpmethod")
         return self.libraries.get(plugin) is not None
 
     def _hessian_option(self) -> dict:
@@ -110,14 +148,27 @@ class CecSolvers:
                               "max_iter": QP_MAX_ITER},
         })
 
+    def _fatrop(self, options: CecOptions, warm: bool) -> ca.Function:
+        """FATROP on the stage-ordered NLP, its structure given (``manual``); from a
+        ``warm`` start or not (the same compiled library either way)."""
+        st = self.stagewise
+        fatrop = {"print_level": 0, "max_iter": options.max_iter, "tol": FATROP_TOL,
+                  **(FATROP_WARM if warm else {})}
+        self._stage_bounds = [ca.DM(st.lbx), ca.DM(st.ubx), ca.DM(st.lbg), ca.DM(st.ubg)]
+        return self._nlpsol("cec_fatrop_warm" if warm else "cec_fatrop", "fatrop", {
+            "structure_detection": "manual", **st.structure, "equality": st.equality,
+            "print_time": False, "fatrop": fatrop}, source=st)
+
     def _ipopt(self, warm_start: bool, max_iter: int) -> ca.Function:
         tol = self.problem.options.tol
         ipopt = {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol}
         if warm_start:
             ipopt.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-3})
+        # Not compiled as the rescue of FATROP's (rare calls; a second compile).
         return self._nlpsol("cec_ipopt", "ipopt", {"print_time": False, "ipopt": ipopt,
-                                                   **self._hessian_option()})
+                                                   **self._hessian_option()},
+                            codegen=self.stagewise is None)
 
     @property
     def rescue_solver(self) -> ca.Function:
@@ -129,17 +180,42 @@ class CecSolvers:
         return self._rescue
 
     def call(self, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
-             rescue: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One solve from a primal-dual guess: (w, g(w), lam_x, lam_g); see
-        ``last_solver.stats()`` for its status. The bounds are handed over as prebuilt
-        matrices and the arguments as a list, which halves the call's overhead against
-        keyword arguments."""
-        solver = self.rescue_solver if rescue else self.solver
+             rescue: bool = False, cold: bool = False
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One solve from a primal-dual guess (``cold``: a guess with no history): (w,
+        g(w), lam_x, lam_g); see :meth:`stats` for its status. The bounds are handed over
+        as prebuilt matrices and the arguments as a list, which halves the call's overhead
+        against keyword arguments."""
+        solver = (self.rescue_solver if rescue else
+                  self.cold_solver if cold and self.cold_solver is not None else self.solver)
         self.last_solver = solver
+        st = self.stagewise
+        if st is not None and not rescue:
+            ws, lx, lg = st.to_stages(w0, p, lam_x0, lam_g0)
+            out = solver.call([ca.DM(ws), ca.DM(p), *self._stage_bounds, ca.DM(lx), ca.DM(lg)])
+            return st.from_stages(*(out[i].full().ravel() for i in (0, 2, 3, 4)))
         out = solver.call([ca.DM(w0), ca.DM(p), self._lbx, self._ubx, self._lbg,
                            self._ubg, ca.DM(lam_x0), ca.DM(lam_g0)])
         return (out[0].full().ravel(), out[2].full().ravel(), out[3].full().ravel(),
                 out[4].full().ravel())
+
+
+    def stats(self) -> dict:
+        """The last call's statistics, FATROP's iteration limit named as IPOPT's where its
+        iterate is usable (from a cold start, ``FATROP_MAX_ITER``)."""
+        try:
+            stats = dict(self.last_solver.stats())
+        except RuntimeError:  # CasADi could not name the status (seen with qrqp): a failure
+            return {"return_status": "unnamed", "success": False}
+        status = str(stats.get("return_status", "unknown"))
+        if self.stagewise is not None and self.last_solver is not self._rescue:
+            cold = self.last_solver is self.cold_solver
+            status = {"0": "Solve_Succeeded",
+                      FATROP_MAX_ITER: ("Maximum_Iterations_Exceeded" if cold else
+                                        "Maximum_Iterations_Exceeded_Warm")
+                      }.get(status, f"fatrop_{status}")
+        stats["return_status"] = status
+        return stats
 
 
 # Built solvers by (scenario fingerprint, options, model): a controller reset on the same
@@ -236,18 +312,16 @@ class SolvePolicy:
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
-    def attempt(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False) -> Result | None:
+    def attempt(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False,
+                cold: bool = False) -> Result | None:
         """One solver call with its status checked: (w, lam_x, lam_g), or None when it
         failed (an error, a non-finite result, or an early stop that is not feasible)."""
         pb, solvers = self.problem, self.solvers
         try:
-            w, g, lam_x, lam_g = solvers.call(w0, p, lam_x0, lam_g0, rescue)
+            w, g, lam_x, lam_g = solvers.call(w0, p, lam_x0, lam_g0, rescue, cold)
         except RuntimeError:  # an evaluation error inside the solver
             return None
-        try:
-            stats = solvers.last_solver.stats()
-        except RuntimeError:  # CasADi could not name the status (seen with qrqp): a failure
-            stats = {"return_status": "unnamed", "success": False}
+        stats = solvers.stats()
         self.iterations.append(int(stats.get("iter_count", 0)))
         status = str(stats.get("return_status", "unknown"))
         self.statuses[status] = self.statuses.get(status, 0) + 1
@@ -270,16 +344,24 @@ class SolvePolicy:
         options = self.options
         warm = self.w is not None and options.warm_start
         if warm:
-            result = self.attempt(*self.shifted(ref, e0[2], u_prev), p=p)
+            start = self.shifted(ref, e0[2], u_prev)
+            result = self.attempt(*start, p=p)
+            if result is None and self.solvers.stagewise is not None:
+                # FATROP: the same start again with its default barrier parameter (the
+                # small one suits a start near the solution only).
+                self.retries += 1
+                result = self.attempt(*start, p=p, cold=True)
             if result is None:
                 # The warm start led the solver astray (seen when noise moves the robot
                 # into the margin): a retry from a cold start.
                 self.retries += 1
-                result = self.attempt(self.guess(e0, ref, p, u_prev), *self.zeros(), p=p)
+                result = self.attempt(self.guess(e0, ref, p, u_prev), *self.zeros(), p=p,
+                                      cold=True)
         elif options.warm_start and options.rescue:
             result = None  # the first call: IPOPT below handles a cold start best
         else:
-            result = self.attempt(self.guess(e0, ref, p, u_prev), *self.zeros(), p=p)
+            result = self.attempt(self.guess(e0, ref, p, u_prev), *self.zeros(), p=p,
+                                  cold=True)
         if result is None and options.rescue:
             self.rescues += int(warm)
             result = self.cold_rescue(e0, ref, p, u_prev)

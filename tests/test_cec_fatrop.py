@@ -1,0 +1,184 @@
+"""FATROP on CEC's stage-ordered NLP (tracking/controllers/cec/stagewise.py), the default
+solve on a model with an actuator response (MuJoCo's identified model): the stage order
+is the same NLP (cost, constraints and bounds carried across exactly), FATROP's plans
+cost what IPOPT's cost on recorded states, the compiled solve (codegen=auto) gives the
+interpreted one's iterates, and the controller picks it by default."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compiled
+from tracking.controllers.cec.controller import CecController
+from tracking.controllers.cec.stagewise import StagewiseNlp
+from tracking.core.errors import OptionError
+from tracking.plants import make_simulator
+from tracking.plants.actuated import ActuatedUnicycle
+from tracking.problem.scenario import load_scenario
+
+MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
+                         tau_max=0.645, k_v=0.0925, g_v=0.995, g_w=0.997, g_wv=0.0216)
+
+
+def _point(pb: CecProblem, rng, band: bool):
+    """A random canonical point (controls in the box, slacks >= 0) and parameters."""
+    sc = pb.scenario
+    U = rng.uniform(sc.robot.u_min, sc.robot.u_max, (pb.T, 2))
+    E = rng.normal(0.0, 0.2, (pb.T, 3))
+    s = rng.uniform(0, 0.1, pb.ns)
+    b = rng.uniform(0, 1, pb.nb) * pb.band_max if band else np.zeros(pb.nb)
+    w = np.concatenate([U.ravel(), E.ravel(), s, b])
+    ref = sc.reference.window(7, pb.T + 1)
+    p = pb.parameters(rng.normal(0, 0.2, 3), ref, rng.uniform(sc.robot.u_min,
+                                                                sc.robot.u_max))
+    return w, p
+
+
+@pytest.mark.parametrize("chance_penalty", [1e4, 10.0])  # the band left out, and kept
+def test_the_stage_order_is_the_same_nlp(chance_penalty):
+    sc = load_scenario("lissajous")
+    pb = CecProblem(sc, CecOptions(horizon=4, chance_penalty=chance_penalty), MODEL)
+    st = StagewiseNlp(pb, sc)
+    assert st.has_band == (chance_penalty < 1e4)
+    n = st.structure
+    assert sum(n["nx"]) + sum(n["nu"]) == st.nw and n["N"] == pb.T
+    assert sum(n["ng"]) + sum(n["nx"][1:]) == st.ng == len(st.equality)
+    f = ca.Function("f", [st.w, st.p], [st.f])
+    g = ca.Function("g", [st.w, st.p], [st.g])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        w, p = _point(pb, rng, st.has_band)
+        ws, lx, lg = st.to_stages(w, p, np.arange(pb.nw) + 1.0, np.arange(pb.ng) + 1.0)
+        gs = g(ws, p).full().ravel()
+        assert float(f(ws, p)) == pytest.approx(pb.objective(w, p), rel=1e-12)
+        w2, g2, lx2, lg2 = st.from_stages(ws, gs, lx, lg)
+        np.testing.assert_allclose(w2, w, atol=1e-14)
+        np.testing.assert_allclose(g2, pb.constraints(w, p), atol=1e-9)
+        kept = np.ones(pb.nw, bool)
+        kept[pb.nu + pb.ne + pb.ns:] = st.has_band
+        np.testing.assert_array_equal(lx2[kept], (np.arange(pb.nw) + 1.0)[kept])
+        np.testing.assert_array_equal(lg2, np.arange(pb.ng) + 1.0)
+        # the rows added for the copies (and for x_0) hold at a carried point
+        added = np.ones(st.ng, bool)
+        added[st._g_back] = False
+        assert np.all(np.asarray(st.equality)[added])
+        np.testing.assert_allclose(gs[added], 0.0, atol=1e-12)
+        lo, hi = st.lbx[st._w_back[kept]], st.ubx[st._w_back[kept]]
+        np.testing.assert_array_equal(lo, pb.lbx[kept])
+        np.testing.assert_array_equal(hi, pb.ubx[kept])
+
+
+def _recorded(options: CecOptions, steps: int = 25, scenario=None):
+    """Solver inputs of a noisy closed loop (the kinematic plant moves, CEC plans with
+    the identified model through IPOPT): (w0, p, lam_x0, lam_g0) per warm call."""
+    scenario = load_scenario("lissajous") if scenario is None else scenario
+    ctrl = CecController(dataclasses.replace(options, solver="ipopt", codegen="off"))
+    sim = make_simulator("kinematic", scenario, noise=True)
+    ctrl.reset(scenario, MODEL)
+    calls, original = [], ctrl.solvers.call
+
+    def record(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
+        if not rescue:
+            calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0)))
+        return original(w0, p, lam_x0, lam_g0, rescue, cold)
+
+    ctrl.solvers.call = record
+    state = sim.reset(1)
+    for k in range(steps):
+        u = ctrl.act(k, state)
+        state = sim.step(u)
+        ctrl.applied(u)
+    sim.close()
+    return scenario, calls[1:]  # the first is IPOPT's cold start
+
+
+def test_fatrop_plans_cost_what_ipopt_plans_cost_on_recorded_states():
+    options = CecOptions(horizon=6, codegen="off")
+    scenario, calls = _recorded(options)
+    fat = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="fatrop"),
+                                MODEL))
+    ipo = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="ipopt"),
+                                MODEL))
+    assert fat.solver_name == "fatrop" and fat.stagewise is not None
+    pb, gaps = fat.problem, []
+    for w0, p, lx, lg in calls:
+        w, g, _, _ = fat.call(w0, p, lx, lg)
+        assert fat.stats()["return_status"] == "Solve_Succeeded"
+        assert pb.violation(w, g) <= 1e-6
+        w_ref = ipo.call(w0, p, lx, lg)[0]
+        f, f_ref = pb.objective(w, p), pb.objective(w_ref, p)
+        gaps.append((f - f_ref) / (abs(f_ref) + 1.0))
+    # FATROP stops ~4e-4 above IPOPT's cost on these states (costs ~0.3-800; IPOPT from
+    # FATROP's point goes on to its own, measured): within 0.1 % of |f| + 1.
+    assert len(gaps) >= 20
+    assert max(gaps) <= 1e-3 and min(gaps) >= -1e-3
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path))
+    monkeypatch.delenv(compiled.COMPILER_ENV, raising=False)
+    monkeypatch.delenv(compiled.SWITCH_ENV, raising=False)
+    if compiled.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    return tmp_path
+
+
+def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_it(cache):
+    options = CecOptions(horizon=2)  # codegen=auto: FATROP compiled, its IPOPT rescue not
+    scenario, calls = _recorded(options, steps=10)
+    fast = CecSolvers(CecProblem(scenario, options, MODEL))
+    slow = CecSolvers(CecProblem(scenario, dataclasses.replace(options, codegen="off"),
+                                 MODEL))
+    assert fast.solver_name == "fatrop" and fast.compiled and not slow.compiled
+    _ = fast.rescue_solver
+    assert [p.name.split("_")[1] for p in cache.glob("*.so")] == ["fatrop"]
+    for w0, p, lx, lg in calls:
+        a, b = fast.call(w0, p, lx, lg), slow.call(w0, p, lx, lg)
+        assert fast.stats()["return_status"] == slow.stats()["return_status"]
+        np.testing.assert_allclose(a[0], b[0], atol=1e-8)
+    kinematic = CecSolvers(CecProblem(scenario, options, None or _euler()))
+    assert kinematic.solver_name == "sqp" and not kinematic.compiled
+
+
+def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(cache):
+    """The scenario's numbers (dt, costs, walls, pads) are parameters of the compiled NLP:
+    another scenario of the same shape loads the same library, and its solves are its
+    own (the interpreted NLP, those numbers folded in as constants, agrees)."""
+    options = CecOptions(horizon=2)
+    first = CecSolvers(CecProblem(load_scenario("lissajous"), options, MODEL))
+    other = load_scenario("lissajous", {"time.dt": 0.4, "cost.q": 3.0, "cost.Q": 4.0,
+                                        "robot.radius": 0.12,
+                                        "arena.bounds": [-2.5, 2.5, -2.2, 2.2]})
+    fast = CecSolvers(CecProblem(other, options, MODEL))
+    assert first.compiled and fast.compiled
+    assert fast.libraries["fatrop"] == first.libraries["fatrop"]
+    assert len(list(cache.glob("*.so"))) == 1
+    slow = CecSolvers(CecProblem(other, dataclasses.replace(options, codegen="off"), MODEL))
+    assert not np.allclose(fast.problem.number_values, first.problem.number_values)
+    _, calls = _recorded(options, steps=8, scenario=other)
+    for w0, p, lx, lg in calls:
+        a, b = fast.call(w0, p, lx, lg), slow.call(w0, p, lx, lg)
+        np.testing.assert_allclose(a[0], b[0], atol=1e-8)
+        np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
+
+
+def _euler():
+    from tracking.plants.prediction import EulerModel
+    return EulerModel()
+
+
+def test_the_identified_model_solves_with_fatrop_by_default_and_gauss_newton_is_refused():
+    scenario = load_scenario("lissajous")
+    ctrl = CecController(CecOptions(horizon=4))
+    ctrl.reset(scenario, MODEL)
+    assert ctrl.info()["solver"] == "fatrop"
+    gn = CecController(CecOptions(horizon=4, hessian="gauss-newton"))
+    gn.reset(scenario, MODEL)
+    assert gn.info()["solver"] == "ipopt"  # auto with Gauss-Newton's Hessian: IPOPT
+    with pytest.raises(OptionError, match="hessian"):
+        CecOptions(solver="fatrop", hessian="gauss-newton")
