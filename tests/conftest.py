@@ -6,6 +6,7 @@ import logging
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -59,3 +60,33 @@ def caplog(caplog):
     yield caplog
     log.removeHandler(caplog.handler)
     log.propagate = propagate
+
+
+@pytest.fixture
+def record_solver_inputs():
+    """``record(ctrl, scenario, model, steps, seed)``: reset the CEC controller ``ctrl`` on
+    ``scenario`` with the prediction ``model``, run a noisy closed loop of ``steps`` on the
+    kinematic plant and return every solver call's inputs, (w0, p, lam_x0, lam_g0,
+    rescue): recorded states to replay into other solvers."""
+    from tracking.plants import make_simulator
+
+    def record(ctrl, scenario, model, steps: int, seed: int) -> list:
+        ctrl.reset(scenario, model)
+        calls, original = [], ctrl.solvers.call
+
+        def call(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
+            calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0),
+                          rescue))
+            return original(w0, p, lam_x0, lam_g0, rescue, cold)
+
+        ctrl.solvers.call = call
+        sim = make_simulator("kinematic", scenario, noise=True)
+        state = sim.reset(seed)
+        for k in range(steps):
+            u = ctrl.act(k, state)
+            state = sim.step(u)
+            ctrl.applied(u)
+        sim.close()
+        return calls
+
+    return record

@@ -17,7 +17,6 @@ from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compile
 from tracking.controllers.cec.controller import CecController
 from tracking.core.errors import OptionError
 from tracking.interfaces.cli import main
-from tracking.plants import make_simulator
 from tracking.plants.actuated import ActuatedUnicycle
 from tracking.problem.scenario import load_scenario
 
@@ -57,33 +56,14 @@ def _libraries(path):
     return {p.name: p.stat().st_mtime_ns for p in path.glob("*.so")}
 
 
-def _recorded_calls(scenario, steps=12):
+def test_compiled_and_interpreted_solutions_agree_on_recorded_states(in_cache,
+                                                                    record_solver_inputs):
     """The solver inputs of a noisy closed loop of the interpreted CEC (the kinematic
-    plant moves, CEC plans with the identified model): (w0, p, lam_x0, lam_g0) per call."""
-    ctrl = CecController(dataclasses.replace(OPTIONS, codegen="off"))
-    calls = []
-    sim = make_simulator("kinematic", scenario, noise=True)
-    ctrl.reset(scenario, MODEL)
-    original = ctrl.solvers.call
-
-    def record(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
-        calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0), rescue))
-        return original(w0, p, lam_x0, lam_g0, rescue, cold)
-
-    ctrl.solvers.call = record
-    state = sim.reset(3)
-    for k in range(steps):
-        u = ctrl.act(k, state)
-        state = sim.step(u)
-        ctrl.applied(u)
-    sim.close()
-    assert not ctrl.solvers.compiled
-    return calls
-
-
-def test_compiled_and_interpreted_solutions_agree_on_recorded_states(in_cache):
+    plant moves, CEC plans with the identified model) replayed into both."""
     scenario = load_scenario("lissajous")
-    calls = _recorded_calls(scenario)
+    ctrl = CecController(dataclasses.replace(OPTIONS, codegen="off"))
+    calls = record_solver_inputs(ctrl, scenario, MODEL, 12, 3)
+    assert not ctrl.solvers.compiled
     fast = CecSolvers(CecProblem(scenario, OPTIONS, MODEL))
     slow = CecSolvers(CecProblem(scenario, dataclasses.replace(OPTIONS, codegen="off"), MODEL))
     assert fast.compiled and not slow.compiled

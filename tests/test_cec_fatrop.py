@@ -16,8 +16,8 @@ from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compile
 from tracking.controllers.cec.controller import CecController
 from tracking.controllers.cec.stagewise import StagewiseNlp
 from tracking.core.errors import OptionError
-from tracking.plants import make_simulator
 from tracking.plants.actuated import ActuatedUnicycle
+from tracking.plants.prediction import EulerModel
 from tracking.problem.scenario import load_scenario
 
 MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
@@ -72,33 +72,18 @@ def test_the_stage_order_is_the_same_nlp(chance_penalty):
         np.testing.assert_array_equal(hi, pb.ubx[kept])
 
 
-def _recorded(options: CecOptions, steps: int = 25, scenario=None):
-    """Solver inputs of a noisy closed loop (the kinematic plant moves, CEC plans with
-    the identified model through IPOPT): (w0, p, lam_x0, lam_g0) per warm call."""
+def _warm_calls(record, options: CecOptions, steps: int = 25, scenario=None):
+    """Solver inputs of a noisy closed loop (CEC planning with the identified model
+    through IPOPT): (w0, p, lam_x0, lam_g0) of each warm call (not IPOPT's first, cold)."""
     scenario = load_scenario("lissajous") if scenario is None else scenario
     ctrl = CecController(dataclasses.replace(options, solver="ipopt", codegen="off"))
-    sim = make_simulator("kinematic", scenario, noise=True)
-    ctrl.reset(scenario, MODEL)
-    calls, original = [], ctrl.solvers.call
-
-    def record(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
-        if not rescue:
-            calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0)))
-        return original(w0, p, lam_x0, lam_g0, rescue, cold)
-
-    ctrl.solvers.call = record
-    state = sim.reset(1)
-    for k in range(steps):
-        u = ctrl.act(k, state)
-        state = sim.step(u)
-        ctrl.applied(u)
-    sim.close()
-    return scenario, calls[1:]  # the first is IPOPT's cold start
+    calls = record(ctrl, scenario, MODEL, steps, 1)
+    return scenario, [c[:4] for c in calls if not c[4]][1:]
 
 
-def test_fatrop_plans_cost_what_ipopt_plans_cost_on_recorded_states():
+def test_fatrop_plans_cost_what_ipopt_plans_cost_on_recorded_states(record_solver_inputs):
     options = CecOptions(horizon=6, codegen="off")
-    scenario, calls = _recorded(options)
+    scenario, calls = _warm_calls(record_solver_inputs, options)
     fat = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="fatrop"),
                                 MODEL))
     ipo = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="ipopt"),
@@ -128,9 +113,10 @@ def cache(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_it(cache):
+def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_it(
+        cache, record_solver_inputs):
     options = CecOptions(horizon=2)  # codegen=auto: FATROP compiled, its IPOPT rescue not
-    scenario, calls = _recorded(options, steps=10)
+    scenario, calls = _warm_calls(record_solver_inputs, options, steps=10)
     fast = CecSolvers(CecProblem(scenario, options, MODEL))
     slow = CecSolvers(CecProblem(scenario, dataclasses.replace(options, codegen="off"),
                                  MODEL))
@@ -141,11 +127,12 @@ def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_i
         a, b = fast.call(w0, p, lx, lg), slow.call(w0, p, lx, lg)
         assert fast.stats()["return_status"] == slow.stats()["return_status"]
         np.testing.assert_allclose(a[0], b[0], atol=1e-8)
-    kinematic = CecSolvers(CecProblem(scenario, options, None or _euler()))
+    kinematic = CecSolvers(CecProblem(scenario, options, EulerModel()))
     assert kinematic.solver_name == "sqp" and not kinematic.compiled
 
 
-def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(cache):
+def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
+        cache, record_solver_inputs):
     """The scenario's numbers (dt, costs, walls, pads) are parameters of the compiled NLP:
     another scenario of the same shape loads the same library, and its solves are its
     own (the interpreted NLP, those numbers folded in as constants, agrees)."""
@@ -160,16 +147,11 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
     assert len(list(cache.glob("*.so"))) == 1
     slow = CecSolvers(CecProblem(other, dataclasses.replace(options, codegen="off"), MODEL))
     assert not np.allclose(fast.problem.number_values, first.problem.number_values)
-    _, calls = _recorded(options, steps=8, scenario=other)
+    _, calls = _warm_calls(record_solver_inputs, options, steps=8, scenario=other)
     for w0, p, lx, lg in calls:
         a, b = fast.call(w0, p, lx, lg), slow.call(w0, p, lx, lg)
         np.testing.assert_allclose(a[0], b[0], atol=1e-8)
         np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
-
-
-def _euler():
-    from tracking.plants.prediction import EulerModel
-    return EulerModel()
 
 
 def test_the_identified_model_solves_with_fatrop_by_default_and_gauss_newton_is_refused():
