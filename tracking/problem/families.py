@@ -378,22 +378,29 @@ def timing(rng: np.random.Generator) -> Draw:
                 f"{len(obstacles)} obstacle(s)", csv=rows, dt=dt, radius=radius, sigma=sigma)
 
 
+def scatter(rng: np.random.Generator, n: int, start, radii=CLUTTER_RADII,
+            passage: float = CLUTTER_PASSAGE) -> list[list[float]]:
+    """Up to ``n`` obstacles spread uniformly over the arena, radii in ``radii``, each
+    leaving ``passage`` to the others, the walls and the ``start`` position (clutter)."""
+    xmin, xmax, ymin, ymax = BOUNDS
+    obstacles: list[list[float]] = []
+    candidates = rng.uniform([xmin, ymin], [xmax, ymax], (40 * n, 2))
+    sizes = rng.uniform(*radii, 40 * n)
+    for (x, y), r in zip(candidates, sizes, strict=True):
+        if len(obstacles) == n:
+            break
+        ob = [round(float(x), 4), round(float(y), 4), round(float(r), 4)]
+        if (math.hypot(ob[0] - start[0], ob[1] - start[1]) - ob[2] >= passage / 2
+                and fits(ob, obstacles, passage)):
+            obstacles.append(ob)
+    return obstacles
+
+
 def clutter(rng: np.random.Generator) -> Draw:
     ref, rows = _reference(rng)
     refs = sample_reference(ref, rows)
     start = start_near(rng, refs[0])
-    n = int(rng.integers(10, 101))
-    xmin, xmax, ymin, ymax = BOUNDS
-    obstacles: list[list[float]] = []
-    candidates = rng.uniform([xmin, ymin], [xmax, ymax], (40 * n, 2))
-    radii = rng.uniform(*CLUTTER_RADII, 40 * n)
-    for (x, y), r in zip(candidates, radii, strict=True):
-        if len(obstacles) == n:
-            break
-        ob = [round(float(x), 4), round(float(y), 4), round(float(r), 4)]
-        if (math.hypot(ob[0] - start[0], ob[1] - start[1]) - ob[2] >= CLUTTER_PASSAGE / 2
-                and fits(ob, obstacles, CLUTTER_PASSAGE)):
-            obstacles.append(ob)
+    obstacles = scatter(rng, int(rng.integers(10, 101)), start)
     return Draw(ref, obstacles, start, f"{ref['kind']}, {len(obstacles)} small obstacles",
                 csv=rows, passage=CLUTTER_PASSAGE)
 
@@ -405,4 +412,4 @@ FAMILIES: dict[str, Callable[[np.random.Generator], Draw]] = {
 FAMILY_NAMES = (*FAMILIES, "mixed")  # mixed: each scenario from a family drawn at random
 
 __all__ = ["BOUNDS", "DT", "DURATION", "Draw", "FAMILIES", "FAMILY_NAMES", "PASSAGE",
-           "add_obstacles", "csv_text", "sample_reference", "start_near"]
+           "add_obstacles", "csv_text", "sample_reference", "scatter", "start_near"]

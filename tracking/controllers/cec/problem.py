@@ -51,10 +51,8 @@ class CecProblem:
         self.nb = S  # the tightening band's slacks, one per constrained stage
         self.nw = self.nu + self.ne + self.ns + self.nb
 
-        U = ca.SX.sym("u", 2, T)
-        E = ca.SX.sym("e", 3, T)
-        s = ca.SX.sym("s", S)
-        band = ca.SX.sym("b", S)
+        U, E = ca.SX.sym("u", 2, T), ca.SX.sym("e", 3, T)
+        s, band = ca.SX.sym("s", S), ca.SX.sym("b", S)
         e0 = ca.SX.sym("e0", 3)
         ref = ca.SX.sym("ref", 3, T + 1)
         u_prev = ca.SX.sym("u_prev", 2)
@@ -67,7 +65,14 @@ class CecProblem:
         self._slots = ca.SX.sym("obstacles", 4, K)
         self._wall_gaps = ca.SX.sym("wall_gaps", 4)  # each wall's narrowest passage
         self.w = ca.vertcat(ca.vec(U), ca.vec(E), s, band)
-        numbers = self._scenario_numbers(scenario, model)
+        n_path = options.path_points if options.path_points >= 0 else int(model.swept)
+        self.path_points = n_path
+        # The swept path of step t is kept clear through points of its chord, with the
+        # model's largest path-to-chord distance added to their clearance (linear in the
+        # decision variables: the exact path points stall qrqp, measured).
+        self.chord_pad = model.chord_deviation(scenario.dt, scenario.robot.u_min,
+                                               scenario.robot.u_max) if n_path else 0.0
+        numbers = self._scenario_numbers(scenario)
         self.p = ca.vertcat(e0, ca.vec(ref), u_prev, ca.vec(offsets), self._value,
                             ca.vec(self._slots), self._wall_gaps, numbers)
         self.np = self.p.shape[0]
@@ -79,13 +84,6 @@ class CecProblem:
         cost_errs = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
 
         self.f = self._cost(scenario, cost_errs, U, s, band)
-        n_path = options.path_points if options.path_points >= 0 else int(model.swept)
-        self.path_points = n_path
-        # The swept path of step t is kept clear through points of its chord, with the
-        # model's largest path-to-chord distance added to their clearance (linear in the
-        # decision variables: the exact path points stall qrqp, measured).
-        self.chord_pad = model.chord_deviation(scenario.dt, scenario.robot.u_min,
-                                               scenario.robot.u_max) if n_path else 0.0
         self.gaps, self.wall_gaps = self.policy.passage_gaps(scenario.arena, self.chord_pad)
         dyn, inside = self._dynamics(scenario, errs, E, U, ref, u_prev, n_path)
         cons = self._positions(scenario, errs, ref, inside, s + band)
@@ -99,22 +97,19 @@ class CecProblem:
         self._objective = ca.Function("cec_f", [self.w, self.p], [fixed["f"]])
         self._constraints = ca.Function("cec_g", [self.w, self.p], [fixed["g"]])
 
-    def _scenario_numbers(self, scenario: Scenario, model: PlantModel) -> ca.SX:
+    def _scenario_numbers(self, scenario: Scenario) -> ca.SX:
         """The scenario's numbers in the NLP as parameters (``_num``: their symbols,
         ``number_values``: their values), so that the expression, and so its compiled
         library (:mod:`.compiled`), is one for every scenario of the same shape: dt, Q, R,
         q, the discounts γ^t, the walls, each constrained stage's pad, the footprint and
         the swept path's chord bulge."""
-        c, T, opts = scenario.cost, self.T, self.options
-        n_path = opts.path_points if opts.path_points >= 0 else int(model.swept)
-        bulge = model.chord_deviation(scenario.dt, scenario.robot.u_min,
-                                      scenario.robot.u_max) if n_path else 0.0
+        c, T = scenario.cost, self.T
         values = {"dt": [scenario.dt], "Q": np.asarray(c.Q_matrix, float).ravel(),
                   "R": np.asarray(c.R_matrix, float).ravel(), "q": [c.q],
                   "discount": [c.gamma ** t for t in range(T + 1)],
                   "bounds": list(scenario.arena.bounds),
                   "pads": [self.policy.stage_pad(t) for t in self.stages],
-                  "radius": [self.policy.radius], "bulge": [bulge]}
+                  "radius": [self.policy.radius], "bulge": [self.chord_pad]}
         self._num, parts = {}, []
         for name, v in values.items():
             sym = ca.SX.sym(name, len(v))

@@ -72,10 +72,11 @@ class CecSolvers:
         if options.solver == "auto":
             # qrqp's QPs on the identified model fail often enough near obstacles (retries,
             # slow cold rescues, one seed in 20 touching C2, measured) that an interior
-            # point method is the default there: FATROP on the stage-ordered NLP (9.3
-            # against IPOPT's 14.5 ms a step interpreted, 2.6 compiled; tracking 55.2
-            # against 53.9 over noisy seeds 0-4, 36.8 against 38.7 noise off, MuJoCo,
-            # measured), or IPOPT where the Hessian is Gauss-Newton's.
+            # point method is the default there: FATROP on the stage-ordered NLP (11.2
+            # against IPOPT's 16.5 ms a step interpreted, 3.8 compiled; tracking 53.1
+            # against 53.9 over noisy seeds 0-4, 36.8 against 38.7 noise off; on the
+            # held-out set a median ratio of 1.00; MuJoCo, measured), or IPOPT where the
+            # Hessian is Gauss-Newton's.
             self.solver_name = "sqp"
             if pb.model.uses_previous_command:
                 self.solver_name = "ipopt" if options.hessian == "gauss-newton" else "fatrop"

@@ -13,6 +13,7 @@ from tracking.controllers.cec_naive import NaiveCecController, NaiveCecOptions
 from tracking.core.errors import UserError
 from tracking.core.files import check_outputs, write_json_atomic
 from tracking.experiments.arguments import add_problem_arguments, parse_sets, seed
+from tracking.experiments.bench.clutter import HEADER, clutter_table, parse_counts
 from tracking.experiments.run import RunResult, run
 from tracking.plants import make_simulator, plant_scenario
 from tracking.problem.scenario import Scenario, load_scenario
@@ -40,6 +41,10 @@ def register(sub) -> None:
                    help="motion noise (default: off, as in the report's timed runs)")
     p.add_argument("--json", metavar="PATH", help="write the figures here (naive_ms, fast_ms, "
                    "ratio, ...)")
+    p.add_argument("--obstacles", metavar="N,N,...", help="instead: CEC's step time against "
+                   "the obstacle count, the scenario's obstacles replaced by N small ones "
+                   "(0.08 m) for each count, with GPI's position RMSE and the safety "
+                   "filter's cost beside it (e.g. 2,10,30,100; --set gpi.* for GPI)")
     p.add_argument("--force", action="store_true", help="overwrite an existing --json file")
     p.set_defaults(func=cmd_speed)
 
@@ -54,13 +59,13 @@ def register(sub) -> None:
     q.set_defaults(func=cmd_quality)
 
 
-def _problem(args: argparse.Namespace, sim: str = "kinematic"
+def _problem(args: argparse.Namespace, sim: str = "kinematic", allowed=("cec",)
              ) -> tuple[Scenario, dict[str, Any]]:
     scenario_sets, option_sets = parse_sets(args.set)
-    unknown = set(option_sets) - {"cec"}
+    unknown = set(option_sets) - set(allowed)
     if unknown:
         raise UserError(f"--set {sorted(unknown)[0]}.*: this benchmark takes scenario values "
-                        "and cec.* options only")
+                        f"and {', '.join(f'{a}.*' for a in allowed)} options only")
     scenario = plant_scenario(sim, load_scenario(args.scenario, scenario_sets))
     return scenario, option_sets.get("cec", {})
 
@@ -87,6 +92,8 @@ def cmd_speed(args: argparse.Namespace) -> int:
     check_outputs({"--json": args.json}, args.force)
     if args.seeds < 0:
         raise UserError(f"--seeds {args.seeds}: must be >= 0")
+    if args.obstacles:
+        return _clutter(args)
     scenario, cec_options = _problem(args, args.sim)
     fast = make_controller("cec", cec_options)
     naive = NaiveCecController(NaiveCecOptions(horizon=fast.options.horizon))
@@ -126,6 +133,24 @@ def cmd_speed(args: argparse.Namespace) -> int:
             "naive": _figures(r_naive), "fast": _figures(r_fast),
             "fast_controller_info": r_fast.controller_info, "noisy": noisy,
         })
+    return 0
+
+
+def _clutter(args: argparse.Namespace) -> int:
+    """``--obstacles``: the table of :mod:`.clutter`, printed and written to ``--json``."""
+    counts = parse_counts(args.obstacles)
+    scenario_sets, option_sets = parse_sets(args.set)
+    _problem(args, args.sim, ("cec", "gpi"))  # the same checks of the --set values
+    seeds = max(args.seeds, 1)
+    print(f"CEC against the obstacle count on {args.sim}: {args.scenario} with N small "
+          f"obstacles, noise on, seeds 0..{seeds - 1}", flush=True)
+    print(HEADER)
+    print("|---|---|---|---|---|---|---|---|", flush=True)
+    rows = clutter_table(args.scenario, scenario_sets, option_sets, counts, seeds,
+                         args.sim, _run, plant_scenario)
+    if args.json:
+        write_json_atomic(args.json, {"scenario": args.scenario, "sim": args.sim,
+                                      "seeds": list(range(seeds)), "rows": rows})
     return 0
 
 
