@@ -124,7 +124,8 @@ def test_failed_step_applies_previous_plan_shifted(scenario):
 def test_failed_sqp_steps_are_rescued_by_ipopt(scenario):
     # One SQP iteration per step makes most SQP solves fail; IPOPT from a cold start
     # then solves each such step, so nothing falls back.
-    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=True)
+    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=True,
+                                 solver="sqp")
     assert controller.solving.rescues > 0
     assert result.metrics["solver_failures"] == 0
     assert result.metrics["collisions"] == 0
@@ -141,7 +142,8 @@ def test_failure_before_any_plan_stops_the_robot(scenario):
 def test_run_with_failing_solver_never_emits_bad_controls(scenario):
     # One SQP iteration per step: most solves fail; the run loop itself rejects any NaN
     # or out-of-range control, so completing the run is part of the check.
-    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=False)
+    result, controller = run_cec(scenario, noise=True, seed=0, max_iter=1, rescue=False,
+                                 solver="sqp")
     assert result.metrics["solver_failures"] > 0
     u_min, u_max = scenario.robot.u_min, scenario.robot.u_max
     assert np.all(np.isfinite(result.controls))

@@ -1,5 +1,5 @@
 """FATROP on CEC's stage-ordered NLP (tracking/controllers/cec/stagewise.py), the default
-solve on a model with an actuator response (MuJoCo's identified model): the stage order
+solve on both plants: the stage order
 is the same NLP (cost, constraints and bounds carried across exactly), FATROP's plans
 cost what IPOPT's cost on recorded states, the compiled solve (codegen=auto) gives the
 interpreted one's iterates, and the controller picks it by default."""
@@ -127,8 +127,9 @@ def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_i
         a, b = fast.call(w0, p, lx, lg), slow.call(w0, p, lx, lg)
         assert fast.stats()["return_status"] == slow.stats()["return_status"]
         np.testing.assert_allclose(a[0], b[0], atol=1e-8)
-    kinematic = CecSolvers(CecProblem(scenario, options, EulerModel()))
-    assert kinematic.solver_name == "sqp" and not kinematic.compiled
+    sqp = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="sqp"),
+                                EulerModel()))
+    assert sqp.solver_name == "sqp" and not sqp.compiled
 
 
 def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
@@ -154,13 +155,31 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
         np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
 
 
-def test_the_identified_model_solves_with_fatrop_by_default_and_gauss_newton_is_refused():
+def test_both_plants_solve_with_fatrop_by_default_and_gauss_newton_is_refused():
     scenario = load_scenario("lissajous")
-    ctrl = CecController(CecOptions(horizon=4))
-    ctrl.reset(scenario, MODEL)
-    assert ctrl.info()["solver"] == "fatrop"
-    gn = CecController(CecOptions(horizon=4, hessian="gauss-newton"))
-    gn.reset(scenario, MODEL)
-    assert gn.info()["solver"] == "ipopt"  # auto with Gauss-Newton's Hessian: IPOPT
+    for model in (MODEL, EulerModel()):
+        ctrl = CecController(CecOptions(horizon=4))
+        ctrl.reset(scenario, model)
+        assert ctrl.info()["solver"] == "fatrop"
+        gn = CecController(CecOptions(horizon=4, hessian="gauss-newton"))
+        gn.reset(scenario, model)
+        assert gn.info()["solver"] == "ipopt"  # auto with Gauss-Newton's Hessian
     with pytest.raises(OptionError, match="hessian"):
         CecOptions(solver="fatrop", hessian="gauss-newton")
+
+
+def test_fatrop_retries_a_failed_warm_solve_with_its_default_barrier():
+    """One iteration a warm solve: each stops at FATROP's limit (named ..._Warm, never
+    used) and is solved again from the same start with the default barrier parameter and
+    the cold budget, so the run needs no IPOPT rescue and nothing falls back."""
+    from tracking.experiments.run import run
+    from tracking.plants.kinematic import KinematicSimulator
+
+    scenario = load_scenario("lissajous", {"time.duration": 15})
+    ctrl = CecController(CecOptions(max_iter=1))
+    result = run(scenario, KinematicSimulator(scenario, noise=True), ctrl, seed=0)
+    info = ctrl.info()
+    assert info["solver"] == "fatrop"
+    assert info["statuses"]["Maximum_Iterations_Exceeded_Warm"] >= scenario.steps - 2
+    assert info["retries"] >= scenario.steps - 2 and info["rescues"] == 0
+    assert result.metrics["solver_failures"] == 0 and result.metrics["collisions"] == 0

@@ -70,16 +70,14 @@ class CecSolvers:
         self.cold_solver: ca.Function | None = None  # the primary from a cold start
         self.solver_name = options.solver
         if options.solver == "auto":
-            # qrqp's QPs on the identified model fail often enough near obstacles (retries,
-            # slow cold rescues, one seed in 20 touching C2, measured) that an interior
-            # point method is the default there: FATROP on the stage-ordered NLP (11.2
-            # against IPOPT's 16.5 ms a step interpreted, 3.8 compiled; tracking 53.1
-            # against 53.9 over noisy seeds 0-4, 36.8 against 38.7 noise off; on the
-            # held-out set a median ratio of 1.00; MuJoCo, measured), or IPOPT where the
-            # Hessian is Gauss-Newton's.
-            self.solver_name = "sqp"
-            if pb.model.uses_previous_command:
-                self.solver_name = "ipopt" if options.hessian == "gauss-newton" else "fatrop"
+            # FATROP on the stage-ordered NLP on both plants. On the identified model
+            # qrqp's QPs failed often near obstacles and IPOPT cost 16.5 ms a step against
+            # FATROP's 3.8 compiled (tracking 53.1 against 53.9, noisy seeds 0-4; held-out
+            # median ratio 1.00, MuJoCo). On the kinematic plant FATROP tracked the
+            # held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1, no rescue
+            # against 364) and 30 small obstacles with a third of its position RMSE, at a
+            # median step 1.2x SQP's (measured). Gauss-Newton's Hessian needs IPOPT.
+            self.solver_name = "ipopt" if options.hessian == "gauss-newton" else "fatrop"
         # Gauss-Newton (the cost's curvature alone) is cheaper per iteration on the RK4
         # model (5.1 against 9.6 ms a step with IPOPT in MuJoCo) but failed a step and
         # tracked worse on one seed in three (measured): the default stays exact.
