@@ -22,9 +22,10 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``sqp`` for the Euler step and ``fatrop`` for a
-model with an actuator response (MuJoCo's identified model), on whose QPs qrqp fails too
-often near obstacles (``ipopt`` there with a Gauss-Newton Hessian). ``hessian``: exact
+Solvers (``solver``): ``auto`` (default) is ``fatrop`` on both plants (``ipopt`` with a
+Gauss-Newton Hessian): it tracked the held-out set better than ``sqp`` on the Euler step
+and as well as ``ipopt`` on MuJoCo's identified model, on whose QPs qrqp fails too often
+near obstacles. ``hessian``: exact
 (``auto``), or ``gauss-newton`` (the cost's own curvature: cheaper per iteration on the
 RK4 model, less robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
 active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the
@@ -46,7 +47,7 @@ veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
 terminal cost) are the optional ``cost_to_go`` settings; :mod:`.stagewise` orders the NLP
 stage by stage for FATROP; :mod:`.compiled` writes the NLP's functions as C, compiles and
 caches them on disk (``codegen=auto``, the default, compiles FATROP's: ~30 s once per new
-problem on MuJoCo).
+problem shape on MuJoCo, ~2 s on the Euler step).
 """
 
 from tracking.controllers.cec.controller import CecController

@@ -57,8 +57,8 @@ class CecOptions:
     # tracked 108 against 73 (measured), so the default stays hard.
     chance_penalty: float = 1e4
     # The NLP's functions as compiled C, cached on disk (controllers/cec/compiled.py):
-    # auto compiles where it pays, the FATROP solve of the identified model (2.6 against
-    # 9.3 ms a step interpreted on MuJoCo, for ~30 s of compile once per new problem); on
+    # auto compiles where it pays, the FATROP solve (3.8 against 11.2 ms a step
+    # interpreted on MuJoCo, for ~30 s of compile once per new problem shape); on
     # compiles every solver (IPOPT ~1.5x faster on MuJoCo; no gain on the Euler model);
     # off compiles nothing. Compiling needs a C compiler and the exact Hessian.
     codegen: Literal["auto", "on", "off"] = "auto"
