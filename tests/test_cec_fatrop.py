@@ -183,3 +183,18 @@ def test_fatrop_retries_a_failed_warm_solve_with_its_default_barrier():
     assert info["statuses"]["Maximum_Iterations_Exceeded_Warm"] >= scenario.steps - 2
     assert info["retries"] >= scenario.steps - 2 and info["rescues"] == 0
     assert result.metrics["solver_failures"] == 0 and result.metrics["collisions"] == 0
+
+
+def test_gauss_newton_runs_with_sqp_and_ipopt():
+    """The Gauss-Newton Hessian goes to IPOPT as its upper triangle and to SQP whole
+    (sqpmethod refused the triangle: "Hessian must be symmetric")."""
+    from tracking.experiments.run import run
+    from tracking.plants.kinematic import KinematicSimulator
+
+    scenario = load_scenario("lissajous", {"time.duration": 10})
+    for solver in ("sqp", "ipopt"):
+        ctrl = CecController(CecOptions(horizon=4, solver=solver, hessian="gauss-newton"))
+        result = run(scenario, KinematicSimulator(scenario, noise=False), ctrl, seed=0)
+        assert ctrl.info()["hessian"] == "gauss-newton" and ctrl.info()["solver"] == solver
+        assert result.metrics["solver_failures"] == 0 and ctrl.solving.rescues == 0
+        assert result.metrics["tracking_error"] < 40

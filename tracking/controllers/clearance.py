@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from tracking.problem.dynamics import _ca, _is_symbolic
 from tracking.problem.scenario import Scenario
 
 # safety.margin=-1 for a controller blind to obstacles: on the default scenario, seeds
@@ -148,15 +149,19 @@ class ClearancePolicy:
         np.minimum.at(gaps, b.astype(int), g)
         return gaps[:n], gaps[n:]
 
-    def passage_pad(self, pad: Any, gap: Any, bulge: float = 0.0) -> Any:
+    def passage_pad(self, pad: Any, gap: Any, bulge: Any = 0.0, radius: Any = None) -> Any:
         """A side's pad ``pad`` next to its narrowest passage ``gap``: unchanged while the
         passage stays open (pad + bulge < G/2, the path between samples keeping ``bulge``
         more), else the footprint and ``PASSAGE_SHARE`` of its half of the spare room,
-        less the bulge: ρ + PASSAGE_SHARE·(G/2 − ρ) − bulge, ρ = radius + bulge, the rest
-        being the centre's lane. Numbers or arrays (numpy)."""
-        gap = np.asarray(gap)
-        rho = self.radius + bulge
+        less the bulge: ρ + PASSAGE_SHARE·(G/2 − ρ) − bulge, ρ = radius + bulge (the
+        footprint's unless ``radius`` is given), the rest being the centre's lane. Numbers,
+        arrays (numpy) or CasADi expressions (CEC's NLP, whose numbers are parameters)."""
+        rho = (self.radius if radius is None else radius) + bulge
+        symbolic = _is_symbolic(pad, gap, bulge, rho)
+        gap = gap if symbolic else np.asarray(gap)
         cap = rho + PASSAGE_SHARE * (gap / 2.0 - rho) - bulge
+        if symbolic:
+            return _ca.if_else(pad + bulge >= gap / 2.0, cap, pad)
         return np.where(pad + bulge >= gap / 2.0, cap, pad)
 
     def stage_pads(self, t: int, arena: Any, bulge: float = 0.0

@@ -9,7 +9,7 @@ import numpy as np
 
 from tracking.controllers.cec.cost_to_go import ValueTable
 from tracking.controllers.cec.options import CecOptions
-from tracking.controllers.clearance import PASSAGE_SHARE, ClearancePolicy
+from tracking.controllers.clearance import ClearancePolicy
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import stage_cost, terminal_cost
 from tracking.problem.scenario import Scenario
@@ -170,11 +170,9 @@ class CecProblem:
         xmin, xmax, ymin, ymax = (num["bounds"][i] for i in range(4))
         slots = self._slots
         bulge = num["bulge"]
-        rho = num["radius"] + bulge
         cons = []
-        def padded(pad: float, gap: ca.SX) -> ca.SX:  # ClearancePolicy.passage_pad
-            cap = rho + PASSAGE_SHARE * (gap / 2.0 - rho) - bulge
-            return ca.if_else(pad + bulge >= gap / 2.0, cap, pad)
+        def padded(pad: ca.SX, gap: ca.SX) -> ca.SX:
+            return self.policy.passage_pad(pad, gap, bulge, num["radius"])
 
         for i, t in enumerate(self.stages):
             pad = num["pads"][i]

@@ -128,14 +128,23 @@ class CecSolvers:
         plugin = {"ipopt": "ipopt", "fatrop": "fatrop"}.get(self.solver_name, "sqpmethod")
         return self.libraries.get(plugin) is not None
 
-    def _hessian_option(self) -> dict:
-        """The Gauss-Newton Hessian (the cost's curvature only) for the solver, if chosen."""
-        return {} if self._gn_hessian is None else {"hess_lag": self._gn_hessian}
+    def _hessian_option(self, full: bool = False) -> dict:
+        """The Gauss-Newton Hessian (the cost's curvature only) for the solver, if chosen:
+        its upper triangle (IPOPT) or, ``full``, the symmetric matrix (SQP, which refuses
+        a triangle: "Hessian must be symmetric")."""
+        if self._gn_hessian is None:
+            return {}
+        if not full:
+            return {"hess_lag": self._gn_hessian}
+        w, p, lf, lg = (self._gn_hessian.mx_in(i) for i in range(4))
+        upper = self._gn_hessian(w, p, lf, lg)
+        return {"hess_lag": ca.Function("cec_gn_full", [w, p, lf, lg],
+                                        [upper + upper.T - ca.diag(ca.diag(upper))])}
 
     def _sqp(self, options: CecOptions) -> ca.Function:
         dual_tol = options.dual_tol if options.dual_tol > 0 else (
             GN_DUAL_TOL if self.hessian == "gauss-newton" else options.tol)
-        return self._nlpsol("cec_sqp", "sqpmethod", {**self._hessian_option(),
+        return self._nlpsol("cec_sqp", "sqpmethod", {**self._hessian_option(full=True),
             "print_time": False, "print_header": False, "print_iteration": False,
             "print_status": False, "error_on_fail": False, "calc_lam_p": False,
             "max_iter": options.max_iter, "tol_pr": options.tol, "tol_du": dual_tol,
