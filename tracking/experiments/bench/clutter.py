@@ -84,7 +84,7 @@ def clutter_table(source: str, scenario_sets: dict[str, Any], options: dict,
 
 
 HEADER = ("| obstacles | CEC median / p99 ms | × first count | CEC RMSE m | GPI RMSE m | "
-          "CEC/GPI | collisions CEC / GPI / baseline+filter | filter +ms |")
+          "CEC/GPI | collision steps CEC / GPI / baseline+filter | filter +ms |")
 
 
 def _line(r: dict) -> str:
