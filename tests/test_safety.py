@@ -181,3 +181,22 @@ def test_a_segment_passes_no_deeper_than_the_chord_sag_below_its_ends():
 def test_bad_safety_options_are_one_line_errors(cli, item, words):
     code, _, err = cli("run", "--set", item)
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_clearance_over_nearby_obstacles_first_gives_the_same_values():
+    """With 100 small obstacles, the filter's clearance of a step's sampled poses is taken
+    over the obstacles near the robot first (ClearanceCheck.clearance(..., near=x)); it
+    must give every point's value over all of them, to the last bit, including points far
+    from every obstacle near the robot."""
+    from tracking.controllers.clearance import ClearancePolicy
+    from tracking.experiments.bench.clutter import cluttered
+
+    sc = cluttered("lissajous", 100, {})
+    options = SafetyOptions(margin=ClearancePolicy.from_options(sc).filter_margin(False))
+    check = ClearanceCheck(sc, EulerModel(), options)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        x = rng.uniform(-2.8, 2.8, 2)
+        spread = rng.uniform(0.05, 2.5)
+        p = x + rng.uniform(-spread, spread, (30, 40, 2))
+        np.testing.assert_array_equal(check.clearance(p, near=x), check.clearance(p))

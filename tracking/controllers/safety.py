@@ -53,6 +53,11 @@ from tracking.problem.scenario import Scenario
 
 ESCAPE_TIEBREAK = 0.05  # weight of where a backup ends against its worst slack
 ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally good
+# The clearance of a step's sampled poses is first taken over the obstacles within their
+# reach and NEAR_EXTRA more of the robot (with more than NEAR_MIN of them): the same
+# values, at 100 small obstacles a fraction of the time (see ClearanceCheck.clearance).
+NEAR_EXTRA = 0.5  # [m]
+NEAR_MIN = 8
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
@@ -160,16 +165,38 @@ class ClearanceCheck:
         self._low = np.array([xmin, ymin]) + self.radius
         self._high = np.array([xmax, ymax]) - self.radius
 
-    def clearance(self, p: Any) -> np.ndarray:
+    def clearance(self, p: Any, near: Any = None) -> np.ndarray:
         """:meth:`ArenaConfig.clearance` of positions ``p`` (..., 2) with the footprint, in
-        one vectorised expression (the filter's hot path)."""
+        one vectorised expression (the filter's hot path). With ``near`` (a position the
+        points lie around), the obstacles within the points' spread and NEAR_EXTRA of it
+        are taken first; a point whose clearance there exceeds what any other obstacle can
+        offer (its distance from ``near`` less the spread, the triangle inequality) keeps
+        it, the others are taken over every obstacle: the same values either way."""
         p = np.asarray(p, dtype=float)
         walls = np.minimum(p - self._low, self._high - p).min(axis=-1)
         if not len(self._radii):
             return walls
-        d = p[..., None, :] - self._centers
-        obst = (np.sqrt((d * d).sum(-1)) - self._radii).min(axis=-1)
-        return np.minimum(obst, walls)
+        if near is None or len(self._radii) <= NEAR_MIN:
+            return np.minimum(self._obstacles(p, self._centers, self._radii), walls)
+        spread = float(np.sqrt(((p - near) ** 2).sum(-1)).max())
+        dist = np.sqrt(((self._centers - near) ** 2).sum(-1)) - self._radii
+        close = dist <= spread + NEAR_EXTRA
+        clear = walls
+        if close.any():
+            clear = np.minimum(self._obstacles(p, self._centers[close], self._radii[close]),
+                               walls)
+        if close.all():
+            return clear
+        unsure = clear > dist[~close].min() - spread
+        if unsure.any():
+            clear[unsure] = self.clearance(p[unsure])
+        return clear
+
+    @staticmethod
+    def _obstacles(p: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """The smallest clearance of each position ``p`` (..., 2) to the given circles."""
+        d = p[..., None, :] - centers
+        return (np.sqrt((d * d).sum(-1)) - radii).min(axis=-1)
 
     def out_of_reach(self, h0: float) -> bool:
         """True when no pose of the look-ahead can break its bound from clearance ``h0``
@@ -210,7 +237,8 @@ class ClearanceCheck:
             Pb = swept(self.model, xb, B, ub_prev, self.dt, n)  # (M, B, n, 3)
             parts.append(Pb[..., :2].reshape(M, -1))
             xb, ub_prev = Pb[..., -1, :], B
-        clear = self.clearance(np.concatenate(parts, axis=1).reshape(M, -1, 2))  # one call
+        clear = self.clearance(np.concatenate(parts, axis=1).reshape(M, -1, 2),
+                               near=x[:2])  # one call
         step = clear[:, :n] - bound[:n]
         backup = (clear[:, n:].reshape(M, o.backup_steps, nb, n).transpose(0, 2, 1, 3)
                   .reshape(M, nb, -1) - bound[n:])
