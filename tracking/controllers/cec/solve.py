@@ -62,8 +62,9 @@ class CecSolvers:
         self._gn_hessian: ca.Function | None = None
         if options.hessian == "gauss-newton":
             lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", pb.ng)
-            self._gn_hessian = ca.Function("cec_gn", [pb.w, pb.p, lf, lg],
-                                           [ca.triu(lf * ca.hessian(pb.f, pb.w)[0])])
+            hess = lf * ca.hessian(pb.f, pb.w)[0]
+            self._gn_hessian = ca.Function("cec_gn", [pb.w, pb.p, lf, lg], [ca.triu(hess)])
+            self._gn_hessian_full = ca.Function("cec_gn_full", [pb.w, pb.p, lf, lg], [hess])
         self._lbx, self._ubx = ca.DM(pb.lbx), ca.DM(pb.ubx)
         self._lbg, self._ubg = ca.DM(pb.lbg), ca.DM(pb.ubg)
         self._rescue: ca.Function | None = None
@@ -85,7 +86,8 @@ class CecSolvers:
         # FATROP solves the same NLP in its stage order (.stagewise), exact Hessian only.
         self.stagewise: StagewiseNlp | None = None
         if self.solver_name == "fatrop":
-            self.stagewise = StagewiseNlp(pb, pb.scenario)
+            self.stagewise = st = StagewiseNlp(pb, pb.scenario)
+            self._stage_bounds = [ca.DM(st.lbx), ca.DM(st.ubx), ca.DM(st.lbg), ca.DM(st.ubg)]
             self.solver = self._fatrop(options, warm=options.warm_start)
             self.cold_solver = self._fatrop(dataclasses.replace(
                 options, max_iter=max(options.max_iter, FATROP_COLD_ITER)), warm=False)
@@ -134,12 +136,7 @@ class CecSolvers:
         a triangle: "Hessian must be symmetric")."""
         if self._gn_hessian is None:
             return {}
-        if not full:
-            return {"hess_lag": self._gn_hessian}
-        w, p, lf, lg = (self._gn_hessian.mx_in(i) for i in range(4))
-        upper = self._gn_hessian(w, p, lf, lg)
-        return {"hess_lag": ca.Function("cec_gn_full", [w, p, lf, lg],
-                                        [upper + upper.T - ca.diag(ca.diag(upper))])}
+        return {"hess_lag": self._gn_hessian_full if full else self._gn_hessian}
 
     def _sqp(self, options: CecOptions) -> ca.Function:
         dual_tol = options.dual_tol if options.dual_tol > 0 else (
@@ -162,7 +159,6 @@ class CecSolvers:
         st = self.stagewise
         fatrop = {"print_level": 0, "max_iter": options.max_iter, "tol": FATROP_TOL,
                   **(FATROP_WARM if warm else {})}
-        self._stage_bounds = [ca.DM(st.lbx), ca.DM(st.ubx), ca.DM(st.lbg), ca.DM(st.ubg)]
         return self._nlpsol("cec_fatrop_warm" if warm else "cec_fatrop", "fatrop", {
             "structure_detection": "manual", **st.structure, "equality": st.equality,
             "print_time": False, "fatrop": fatrop}, source=st)
