@@ -134,3 +134,79 @@ def test_cli_kernel_plot(cache, tmp_path, capsys):
     assert "viable:" in out and png.stat().st_size > 10_000
     assert main(["safety", "kernel", "--scenario", SCENARIO, "--set", "safety.k=-1"]) == 2
     assert "safety.k" in capsys.readouterr().err
+
+
+def _box_in(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: int) -> bool:
+    """Whether every cell (the points nearest a node) that the disturbance box about pose
+    ``y`` touches is one of ``cells[p]``, and the box stays on the grid: written out here
+    from the definition, node by node."""
+    box = np.asarray(kernel.box)
+
+    def touched(nodes, centre, r, h, periodic=False):
+        d = np.abs(nodes - centre)
+        if periodic:
+            d = np.abs((nodes - centre + math.pi) % (2 * math.pi) - math.pi)
+        return np.maximum(d - r, 0.0) < h / 2 - 1e-9  # the box reaches the node's cell
+
+    if not (kernel.x[0] - kernel.hx / 2 < y[0] - box[0] and y[0] + box[0] < kernel.x[-1]
+            + kernel.hx / 2 and kernel.y[0] - kernel.hy / 2 < y[1] - box[1]
+            and y[1] + box[1] < kernel.y[-1] + kernel.hy / 2):
+        return False
+    ti = touched(kernel.theta, y[2], box[2], kernel.htheta, periodic=True)
+    xi = touched(kernel.x, y[0], box[0], kernel.hx)
+    yi = touched(kernel.y, y[1], box[1], kernel.hy)
+    return bool(cells[p][np.ix_(ti, xi, yi)].all())
+
+
+def test_coarse_kernel_is_the_greatest_fixed_point_by_brute_force(cache, scenario):
+    """On a coarse grid the fast construction gives exactly the set the definition gives,
+    iterated here node by node and control by control from the collision-free nodes."""
+    from tracking.controllers.kernel import compute_kernel, control_grid
+
+    spec = KernelSpec(cell=0.2, headings=8, n_v=3, n_w=3)  # a box wider than half a cell
+    fast = compute_kernel(scenario, EulerModel(), spec)
+    U = control_grid(scenario, spec)
+    X, Y = np.meshgrid(fast.x, fast.y, indexing="ij")
+    clear = scenario.arena.clearance(np.stack([X, Y], -1), scenario.robot.radius)
+    K = np.broadcast_to(clear >= 0.5 * math.hypot(fast.hx, fast.hy),
+                        fast.viable.shape).copy()
+    start = int(K.sum())
+    model = EulerModel()
+    while True:
+        nxt = K.copy()
+        for _, t, i, j in zip(*np.nonzero(K), strict=True):
+            x = np.array([fast.x[i], fast.y[j], fast.theta[t]])
+            nxt[0, t, i, j] = any(_box_in(fast, K, model.step(x, u, u, scenario.dt), 0)
+                                  for u in U)
+        if np.array_equal(nxt, K):
+            break
+        K = nxt
+    assert 0 < K.sum() < start  # the iteration removed nodes, and kept some
+    assert np.array_equal(fast.viable, K)
+
+
+def test_mujoco_kernel_is_a_fixed_point_by_rollout(cache):
+    """On MuJoCo's identified model (coarse grid): from every kernel node some control of
+    the grid sends the whole disturbance box into kernel cells and keeps the swept path
+    clear, checked by rolling the model out here; the kernel is computed in seconds."""
+    from tracking.controllers.kernel import compute_kernel
+
+    sc = plant_scenario("mujoco", load_scenario(SCENARIO))
+    model = make_simulator("mujoco", sc, noise=False).prediction_model()
+    spec = KernelSpec(cell=0.4, headings=8, prev_v=3, prev_w=3)
+    kern = compute_kernel(sc, model, spec)
+    assert kern.info["time_s"] < 60 and 0 < kern.info["viable_cells"] < kern.info["free_cells"]
+    rng = np.random.default_rng(1)
+    p, t, i, j = np.nonzero(kern.viable)
+    for n in rng.choice(len(i), 60, replace=False):
+        x = np.array([kern.x[i[n]], kern.y[j[n]], kern.theta[t[n]]])
+        prev = kern.prev[p[n]]
+        found = False
+        for q, u in enumerate(kern.prev):
+            path = np.stack(model.path(x, u, prev, sc.dt, 16))
+            if (sc.arena.clearance(path[:, :2], sc.robot.radius) < 0).any():
+                continue
+            if _box_in(kern, kern.viable, model.step(x, u, prev, sc.dt), q):
+                found = True
+                break
+        assert found, (x, prev)

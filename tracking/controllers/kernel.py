@@ -22,7 +22,10 @@ more backward step in which the previous command lies anywhere in its cell (the 
 change over the cell, :func:`lag_error`, widens the box): where an off-node command may
 land. Displacements do not depend on the position, so a step is, per (heading, previous
 command, control), a box test by running minima of the boolean array and an integer shift.
-Every step shrinks K; the iteration stops when nothing changes.
+A slice's controls are tried in the order of how many of its nodes each settled in the
+last step, on the whole slice while many nodes are pending and then on those nodes alone,
+all at once (:func:`_sweep`). Every step shrinks K; the iteration stops when nothing
+changes.
 
 Under the disturbance bound, from a kernel node some control of the grid keeps the next
 state's box inside the kernel; between nodes this is a grid approximation (the grid's
@@ -282,6 +285,8 @@ class _Setup:
     # successor box in (x, y, θ) and (nθ, np, nu, 3) its length in cells
     first: list
     length: list
+    keys: list  # per box: the distinct lengths (Lx, Ly, Lt), sorted
+    lid: list  # per box: (nθ, np, nu) index of each length in keys
     mids: np.ndarray | None  # (nθ, np, nu, s, 2) nearest-node shifts of path samples
     next_prev: np.ndarray  # (nu,) previous-command cell after each control
     box: tuple[float, float, float]
@@ -312,13 +317,17 @@ def _setup(scenario: Scenario, model: PlantModel, spec: KernelSpec) -> _Setup:
     box = (spec.k * sigma[0] + e_pos, spec.k * sigma[1] + e_pos, spec.k * sigma[2] + e_th)
     end = np.stack([P[..., -1, 0] / hx, P[..., -1, 1] / hy,
                     wrap(P[..., -1, 2] - theta[:, None, None]) / ht], -1)
-    first, length = [], []
+    first, length, keys, lid = [], [], [], []
     for lag_pos, lag_th in ((0.0, 0.0), lag):
         parts = [_overlap(end[..., a], r / h) for a, (r, h) in
                  enumerate(((box[0] + lag_pos, hx), (box[1] + lag_pos, hy),
                             (box[2] + lag_th, ht)))]
         first.append(np.stack([q[0] for q in parts], -1))
         length.append(np.stack([q[1] for q in parts], -1))
+        keys.append(sorted({tuple(int(v) for v in q) for q in length[-1].reshape(-1, 3)}))
+        where = {L: n for n, L in enumerate(keys[-1])}
+        lid.append(np.array([where[tuple(int(v) for v in q)] for q in
+                             length[-1].reshape(-1, 3)]).reshape(length[-1].shape[:-1]))
     X, Y = np.meshgrid(x, y, indexing="ij")
     clear = scenario.arena.clearance(np.stack([X, Y], -1), scenario.robot.radius + spec.margin)
     cell = 0.5 * math.hypot(hx, hy)  # the farthest a point of a cell is from its node
@@ -329,7 +338,7 @@ def _setup(scenario: Scenario, model: PlantModel, spec: KernelSpec) -> _Setup:
                         -1).astype(int)
         dmax = float(np.max(np.hypot(P[..., 0], P[..., 1])))
         path_free = clear >= cell + e_pos + lag[0] + chord_sag(scenario, dmax / n)
-    return _Setup(x, y, theta, prev, prev_shape, U, first, length, mids,
+    return _Setup(x, y, theta, prev, prev_shape, U, first, length, keys, lid, mids,
                   prev_cell(prev, prev_shape, U), box, free, path_free, lag)
 
 
@@ -337,52 +346,118 @@ def wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _forward_min(K: np.ndarray, lengths: tuple[int, int, int]) -> np.ndarray:
-    """E[t, i, j] = all of K[t..t+Lt-1 (periodic), i..i+Lx-1, j..j+Ly-1] (outside the grid
-    is not in K), for each previous-command cell: K (np, nθ, nx, ny)."""
-    lx, ly, lt = lengths
-    E = K.copy()
-    for s in range(1, lx):
-        E[:, :, :-s, :] &= K[:, :, s:, :]
-        E[:, :, -s:, :] = False
-    F = E.copy()
-    for s in range(1, ly):
-        F[:, :, :, :-s] &= E[:, :, :, s:]
-        F[:, :, :, -s:] = False
-    G = F.copy()
-    for s in range(1, lt):
-        G &= np.roll(F, -s, axis=1)
-    return G
+def _runs(A: np.ndarray, axis: int, lengths: list[int], periodic: bool = False):
+    """Yield (L, R) for each L of ``lengths`` (increasing): R[..., i, ...] = all of A[...,
+    i..i+L-1, ...] along ``axis`` (past the end is not in A unless ``periodic``). Each R
+    extends the last by one shift."""
+    R, done = A.copy(), 1
+    n = A.shape[axis]
+    for L in lengths:
+        while done < L:
+            if periodic:
+                R &= np.roll(A, -done, axis=axis)
+            else:
+                head = [slice(None)] * A.ndim
+                tail = [slice(None)] * A.ndim
+                head[axis], tail[axis] = slice(0, n - done), slice(done, n)
+                R[tuple(head)] &= A[tuple(tail)]
+                head[axis] = slice(n - done, n)
+                R[tuple(head)] = False
+            done += 1
+        yield L, R
 
 
-def _sweep(K: np.ndarray, s: _Setup, pad: int, lagged: int = 0) -> np.ndarray:
-    """One backward step: the nodes of K from which some control sends the disturbance box
-    into K (with the spread of an off-node previous command when ``lagged``)."""
+def _eroded(K: np.ndarray, keys: list[tuple[int, int, int]], pad: int,
+            out: np.ndarray | None = None) -> np.ndarray:
+    """E[l][p, t, pad + i, pad + j] = all of K[p, t..t+Lt-1 (periodic), i..i+Lx-1,
+    j..j+Ly-1] for each box length ``keys[l]`` = (Lx, Ly, Lt) (outside the grid is not in
+    K); ``pad`` cells of False around x and y. The runs in x are shared by the lengths of
+    one Lx, those in y by one (Lx, Ly). ``out``: an earlier result of the same shape to
+    reuse (its pad is still False)."""
     npv, nt, nx, ny = K.shape
-    first, length = s.first[lagged], s.length[lagged]
-    E = {L: np.pad(_forward_min(K, L), ((0, 0), (0, 0), (pad, pad), (pad, pad)))
-         for L in {tuple(int(v) for v in q) for q in length.reshape(-1, 3)}}
+    shape = (len(keys), npv, nt, nx + 2 * pad, ny + 2 * pad)
+    E = np.zeros(shape, dtype=bool) if out is None or out.shape != shape else out
+    where = {L: i for i, L in enumerate(keys)}
+    for lx, X in _runs(K, 2, sorted({L[0] for L in keys})):
+        for ly, Y in _runs(X, 3, sorted({L[1] for L in keys if L[0] == lx})):
+            lts = sorted({L[2] for L in keys if L[:2] == (lx, ly)})
+            for lt, T in _runs(Y, 1, lts, periodic=True):
+                E[where[(lx, ly, lt)], :, :, pad:pad + nx, pad:pad + ny] = T
+    return E
+
+
+WHOLE_SLICE = 16  # a slice's controls are tried on the whole slice while more than
+# 1/WHOLE_SLICE of its cells is still pending, then on those cells alone, all at once
+
+
+def _sweep(K: np.ndarray, s: _Setup, pad: int, lagged: int = 0,
+           order: np.ndarray | None = None,
+           buffer: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One backward step: the nodes of K from which some control sends the disturbance box
+    into K (with the spread of an off-node previous command when ``lagged``).
+
+    Per (previous command, heading) slice the controls are tried in ``order`` ((nθ, np, nu)
+    indices; the slowest first when None): on the whole slice while many of its nodes have
+    no control yet, then, for the few left, every remaining control at once on those nodes
+    alone. The result is the same set as trying every control on every node. Returns it
+    and, per slice, how many nodes each control settled first (the next step's order).
+    ``buffer``: a list holding the eroded arrays of an earlier step, reused in place."""
+    npv, nt, nx, ny = K.shape
+    nu = len(s.U)
+    first, lid, keys = s.first[lagged], s.lid[lagged], s.keys[lagged]
+    E = _eroded(K, keys, pad, buffer[0] if buffer else None)
+    if buffer is not None:
+        buffer[:] = [E]
     F = None if s.path_free is None else np.pad(s.path_free, pad)
+    flat, Fflat = E.reshape(-1), None if F is None else F.reshape(-1)
+    NX, NY = nx + 2 * pad, ny + 2 * pad
+    if order is None:
+        order = np.broadcast_to(np.lexsort((np.abs(s.U[:, 1]), np.abs(s.U[:, 0]))),
+                                (nt, npv, nu))
     out = np.zeros_like(K)
+    settled = np.zeros((nt, npv, nu), dtype=np.int64)
+    ok = np.empty((nx, ny), dtype=bool)
+    few = max(1, nx * ny // WHOLE_SLICE)
     for p in range(npv):
         for t in range(nt):
-            cell = K[p, t]
-            if not cell.any():
-                continue
-            acc = np.zeros((nx, ny), dtype=bool)
-            for u in range(len(s.U)):
+            pending = K[p, t].copy()
+            left = int(np.count_nonzero(pending))
+            tried = 0
+            while left > few and tried < nu:
+                u = order[t, p, tried]
                 di, dj, dk = first[t, p, u]
-                Lx, Ly, Lt = length[t, p, u]
-                ok = E[(int(Lx), int(Ly), int(Lt))][s.next_prev[u], (t + dk) % nt,
-                                                     pad + di:pad + di + nx,
-                                                     pad + dj:pad + dj + ny]
+                np.copyto(ok, E[lid[t, p, u], s.next_prev[u], (t + dk) % nt,
+                                pad + di:pad + di + nx, pad + dj:pad + dj + ny])
                 if F is not None:
-                    ok = ok.copy()
                     for mi, mj in s.mids[t, p, u]:  # type: ignore[index]
                         ok &= F[pad + mi:pad + mi + nx, pad + mj:pad + mj + ny]
-                acc |= ok
-            out[p, t] = cell & acc
-    return out
+                np.greater(pending, ok, out=pending)  # pending and not settled by u
+                now = int(np.count_nonzero(pending))
+                settled[t, p, u] = left - now
+                left, tried = now, tried + 1
+            if left and tried < nu:
+                i, j = np.nonzero(pending)
+                at = i * NY + j  # the nodes' offsets in a padded slice
+                R = order[t, p, tried:]
+                f = first[t, p, R]  # (r, 3)
+                base = ((lid[t, p, R] * npv + s.next_prev[R]) * nt + (t + f[:, 2]) % nt) \
+                    * (NX * NY) + (pad + f[:, 0]) * NY + pad + f[:, 1]
+                good = flat.take(base[:, None] + at)  # (r, m)
+                if F is not None:
+                    m = s.mids[t, p, R]  # type: ignore[index]  # (r, samples, 2)
+                    fb = (pad + m[..., 0]) * NY + pad + m[..., 1]
+                    good &= Fflat.take(fb[..., None] + at).all(axis=1)
+                some = good.any(axis=0)
+                pending[i[some], j[some]] = False
+                settled[t, p, R] += np.bincount(np.argmax(good[:, some], axis=0),
+                                                minlength=len(R))
+            out[p, t] = K[p, t] > pending
+    return out, settled
+
+
+def _order(settled: np.ndarray) -> np.ndarray:
+    """The controls of each slice, those that settled most nodes first (stable)."""
+    return np.argsort(-settled, axis=-1, kind="stable")
 
 
 def compute_kernel(scenario: Scenario, model: PlantModel, spec: KernelSpec,
@@ -395,15 +470,18 @@ def compute_kernel(scenario: Scenario, model: PlantModel, spec: KernelSpec,
                   for f, L in zip(s.first, s.length, strict=True))) + 1
     K = np.broadcast_to(s.free, (len(s.prev), len(s.theta)) + s.free.shape).copy()
     sizes = [int(K.sum())]
+    order, buffer = None, []
     while True:
-        nxt = _sweep(K, s, pad)
+        nxt, settled = _sweep(K, s, pad, order=order, buffer=buffer)
+        order = _order(settled)
         sizes.append(int(nxt.sum()))
         if progress is not None:
             progress(len(sizes) - 1, sizes[-1])
         if sizes[-1] == sizes[-2]:
             break
         K = nxt
-    entry = _sweep(K, s, pad, lagged=1) if model.uses_previous_command else K
+    entry = (_sweep(K, s, pad, lagged=1, order=order, buffer=buffer)[0]
+             if model.uses_previous_command else K)
     info = {"iterations": len(sizes) - 1, "cells": int(K.size), "viable_cells": sizes[-1],
             "entry_cells": int(entry.sum()), "free_cells": sizes[0],
             "time_s": round(time.perf_counter() - t0, 3),
