@@ -45,7 +45,7 @@ def table(r: dict, extra: list[str]) -> str:
         cost = (f" (+{s['filter_overhead_ms']:.3f})" if s.get("filter_overhead_ms") is not None
                 else "")
         lines.append("| " + " | ".join([
-            s["sim"], s["controller"], "on" if s["filter"] else "off",
+            s["sim"], s["controller"], s["filter"],
             f"{s['runs_with_collision']}/{s['runs']}{failed}", str(s["collision_steps"]),
             _f(s["worst_clearance"], 3), _f(s["mean_tracking_error"], 1),
             _f(s["ratio_to_baseline"], 2), str(s["solver_failures"]), str(s["recoveries"]),

@@ -39,17 +39,18 @@ def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_
                             "baseline,cec", "--sims", "kinematic", "--seeds", "0-1", "--set",
                             "time.duration=8", "--workers", "1", "--json", out)
     assert code == 0, err
-    assert "| kinematic | cec | on |" in stdout
+    assert "| kinematic | cec | sampled |" in stdout
     data = json.loads(out.read_text())
     assert data["scenarios"] == [f"{n}.toml" for n in SUBSET] and data["failed"] == []
     recs = {(r["controller"], r["filter"]): r for r in data["summary"]}
-    assert set(recs) == {("baseline", False), ("baseline", True), ("cec", False), ("cec", True)}
+    assert set(recs) == {("baseline", "off"), ("baseline", "sampled"), ("cec", "off"),
+                         ("cec", "sampled")}
     for r in recs.values():
         assert r["runs"] == 6 and r["failed_runs"] == 0
         assert r["runs_with_collision"] <= r["collision_steps"]
-    assert recs["baseline", False]["ratio_to_baseline"] == pytest.approx(1.0)
-    assert recs["baseline", False]["interventions"] == 0
-    assert "filter_overhead_ms" in recs["cec", True]
+    assert recs["baseline", "off"]["ratio_to_baseline"] == pytest.approx(1.0)
+    assert recs["baseline", "off"]["interventions"] == 0
+    assert "filter_overhead_ms" in recs["cec", "sampled"]
     # the figures are those of the runs themselves
     te, worst = [], np.inf
     for name in SUBSET:
@@ -58,8 +59,8 @@ def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_
             r = run(sc, make_simulator("kinematic", sc), make_controller("cec"), seed=seed)
             te.append(r.metrics["tracking_error"])
             worst = min(worst, r.metrics["min_clearance"])
-    assert recs["cec", False]["mean_tracking_error"] == pytest.approx(np.mean(te))
-    assert recs["cec", False]["worst_clearance"] == pytest.approx(worst)
+    assert recs["cec", "off"]["mean_tracking_error"] == pytest.approx(np.mean(te))
+    assert recs["cec", "off"]["worst_clearance"] == pytest.approx(worst)
 
 
 def test_bench_safety_generates_its_scenarios_on_request(cli):
@@ -68,7 +69,7 @@ def test_bench_safety_generates_its_scenarios_on_request(cli):
                             "--set", "time.duration=3", "--workers", "1")
     assert code == 0, err
     assert "2 generated (seed 0)" in stdout
-    assert "| mujoco | baseline | on | 2 |" in stdout
+    assert "| mujoco | baseline | sampled | 2 |" in stdout
 
 
 @pytest.mark.parametrize("args, words", [
@@ -76,10 +77,35 @@ def test_bench_safety_generates_its_scenarios_on_request(cli):
     (["--controllers", "pid"], "--controllers pid: unknown controller 'pid'"),
     (["--set", "safety.decay=2"], "safety.decay: must be in (0, 1]"),
     (["--set", "time.duration=-1"], "time.duration: must be > 0"),
+    (["--filter", "kernel,magic"], "--filter kernel,magic: want off, on, both or a list"),
 ])
 def test_bench_safety_bad_input_is_one_line(cli, args, words):
     code, _, err = cli("bench", "safety", *args)
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1
+
+
+def test_bench_safety_puts_every_filter_side_by_side(cli, subset, tmp_path):
+    """--filter off,sampled,kernel: one row per filter, each from runs with that filter."""
+    out = tmp_path / "f.json"
+    code, stdout, err = cli("bench", "safety", "--scenarios", subset, "--controllers",
+                            "baseline", "--sims", "kinematic", "--seeds", "0", "--filter",
+                            "off,sampled,kernel", "--set", "time.duration=20", "--workers",
+                            "1", "--json", out)
+    assert code == 0, err
+    assert "filter off,sampled,kernel" in stdout
+    recs = {r["filter"]: r for r in json.loads(out.read_text())["summary"]}
+    assert list(recs) == ["off", "sampled", "kernel"]
+    assert recs["off"]["interventions"] == 0
+    assert recs["sampled"]["interventions"] > 0 and recs["kernel"]["interventions"] > 0
+    # the baseline alone drives into the obstacles of these scenarios; the filters do not
+    # agree to the run: each row is its own filter's
+    assert recs["off"]["collision_steps"] > recs["kernel"]["collision_steps"]
+    assert recs["sampled"]["mean_tracking_error"] != recs["kernel"]["mean_tracking_error"]
+    assert "filter_overhead_ms" in recs["kernel"]
+    from tracking.experiments.bench.safety import parse_filters
+
+    assert parse_filters("both", (("safety.method", "kernel"),)) == ("off", "kernel")
+    assert parse_filters("on") == ("sampled",)
 
 
 def test_summary_counts_collisions_and_ratios_from_rows():

@@ -88,7 +88,7 @@ def test_bench_safety_goes_on_past_a_dead_worker(cli, tmp_path, monkeypatch):
     scenario = folder / "gen-11-000.toml"
     scenario.write_text((REGRESSION_SET / "gen-11-000.toml").read_text())
     bench = SafetyBench(scenarios=(str(scenario),), controllers=("baseline",), seeds=(0, 1, 2),
-                        filters=(False,), fixed=(("time.duration", 3),))
+                        filters=("off",), fixed=(("time.duration", 3),))
     victim = bench.tasks()[1]
     monkeypatch.setenv("TRACKING_TEST_KILL_ONCE", victim.task_id)
     monkeypatch.setenv("TRACKING_TEST_KILL_MARKER", str(tmp_path))

@@ -21,6 +21,7 @@ from tracking.experiments.bench.safety import (
     SETS,
     SafetyBench,
     markdown_table,
+    parse_filters,
     per_scenario,
     per_scenario_table,
     result_json,
@@ -76,8 +77,10 @@ def register_safety(sub) -> None:
     p.add_argument("--seeds", default="0-4", help="noise seeds: N, N-M or a list (default 0-4)")
     p.add_argument("--controllers", default="baseline,cec,gpi")
     p.add_argument("--sims", default="kinematic,mujoco")
-    p.add_argument("--filter", choices=["off", "on", "both"], default="both",
-                   help="the safety filter (default: both, side by side)")
+    p.add_argument("--filter", default="both", metavar="SETTINGS",
+                   help="the safety filter: off, on (the filter of safety.method), both "
+                   "(off and on, side by side; the default) or a list of off, sampled and "
+                   "kernel (e.g. off,sampled,kernel: every filter side by side)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a --set value for every run (e.g. time.duration=10, gpi.n_xy=15)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
@@ -99,7 +102,7 @@ def cmd_safety(args: argparse.Namespace) -> int:
         raise UserError(f"--max-retries {args.max_retries}: must be >= 0")
     controllers = parse_controllers(args.controllers)  # plugins' namespaces known from here
     fixed = set_pairs(args.set)  # the keys' namespaces are checked here, their values below
-    filters = {"off": (False,), "on": (True,), "both": (False, True)}[args.filter]
+    filters = parse_filters(args.filter, fixed)
     with tempfile.TemporaryDirectory() as tmp:
         scenarios, where = _scenarios(args, Path(tmp))
         bench = SafetyBench(
@@ -110,7 +113,7 @@ def cmd_safety(args: argparse.Namespace) -> int:
         bench.validate()
         tasks = bench.tasks()
         print(f"bench safety: {where} scenarios x {len(bench.controllers)} controllers x "
-              f"{len(bench.sims)} plants x filter {args.filter} x {len(bench.seeds)} seeds "
+              f"{len(bench.sims)} plants x filter {','.join(filters)} x {len(bench.seeds)} seeds "
               f"= {len(tasks)} runs, backend {args.backend}", flush=True)
         bar = tqdm(total=len(tasks), unit="run", desc="bench safety", leave=False,
                    disable=None)

@@ -1,5 +1,6 @@
-"""The safety benchmark: controllers × plants × (safety filter off/on) over a set of
-scenarios and seeds, on the sweep engine's workers (a local process pool or Ray).
+"""The safety benchmark: controllers × plants × safety filter settings (off, the sampled
+filter, the kernel filter) over a set of scenarios and seeds, on the sweep engine's workers
+(a local process pool or Ray).
 
 For each controller, plant and filter setting it reports the runs with a collision, the
 collision steps, the worst clearance, the mean ``tracking_error`` and its ratio to the
@@ -52,7 +53,7 @@ class SafetyBench:
     controllers: tuple[str, ...] = ("baseline", "cec", "gpi")
     sims: tuple[str, ...] = ("kinematic",)
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    filters: tuple[bool, ...] = (False, True)
+    filters: tuple[str, ...] = ("off", "sampled")  # FILTERS: off or a safety.method
     noise: bool = True
     fixed: tuple[tuple[str, Any], ...] = ()  # --set items for every run
 
@@ -60,7 +61,7 @@ class SafetyBench:
         out = []
         for sc, ctrl, sim, filt, seed in itertools.product(
                 self.scenarios, self.controllers, self.sims, self.filters, self.seeds):
-            out.append(Task(sc, ctrl, sim, seed, self.noise, (("safety.filter", filt),),
+            out.append(Task(sc, ctrl, sim, seed, self.noise, filter_settings(filt),
                             self.fixed))
         return out
 
@@ -71,6 +72,32 @@ class SafetyBench:
         for path in self.scenarios:
             load_scenario(path, scenario_sets)
         check_option_sets(option_sets)
+
+
+# A filter setting: off, or the filter by its ``safety.method``.
+FILTERS = ("off", "sampled", "kernel")
+
+
+def filter_settings(label: str) -> tuple[tuple[str, Any], ...]:
+    """The ``--set`` items of one filter setting (they win over the bench's fixed ones)."""
+    if label == "off":
+        return (("safety.filter", False),)
+    return (("safety.filter", True), ("safety.method", label))
+
+
+def parse_filters(text: str, fixed: Sequence[tuple[str, Any]] = ()) -> tuple[str, ...]:
+    """``--filter``: ``off``, ``on`` (the filter of ``safety.method``, sampled unless a
+    fixed ``--set`` names another), ``both`` (off and on) or a comma list of FILTERS."""
+    method = str(dict(fixed).get("safety.method", "sampled"))
+    named = {"on": (method,), "both": ("off", method)}
+    if text in named:
+        return named[text]
+    out = tuple(t.strip() for t in text.split(",") if t.strip())
+    bad = [t for t in out if t not in FILTERS]
+    if bad or not out or len(set(out)) != len(out):
+        raise UserError(f"--filter {text}: want off, on, both or a list of "
+                        f"{', '.join(FILTERS)} without repeats")
+    return out
 
 
 def split_sets(fixed: Sequence[tuple[str, Any]]) -> tuple[dict[str, Any], dict[str, dict]]:
@@ -98,8 +125,11 @@ def run_tasks(tasks: Sequence[Task], *, backend: str = "local", workers: int = 1
     return [rows[t.task_id] for t in tasks]
 
 
-def _filter_of(row: dict[str, Any]) -> bool:
-    return bool(row.get("safety.filter", False))
+def _filter_of(row: dict[str, Any]) -> str:
+    """A row's filter setting: off, or its safety.method."""
+    if not row.get("safety.filter", False):
+        return "off"
+    return str(row.get("safety.method", "sampled"))
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -138,15 +168,15 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         rec["ratio_to_baseline"] = sum(a for a, _ in pairs) / base if base > 0 else None
     # the filter's cost: median step time with it on against off, same runs otherwise
     for rec in out:
-        if rec["filter"]:
+        if rec["filter"] != "off":
             off = next((o for o in out if (o["sim"], o["controller"], o["filter"]) ==
-                        (rec["sim"], rec["controller"], False)), None)
+                        (rec["sim"], rec["controller"], "off")), None)
             if off is not None and "step_ms_median" in off and "step_ms_median" in rec:
                 rec["filter_overhead_ms"] = rec["step_ms_median"] - off["step_ms_median"]
                 if off.get("mean_tracking_error"):
                     rec["tracking_error_vs_off"] = (rec["mean_tracking_error"]
                                                     / off["mean_tracking_error"])
-    out.sort(key=lambda r: (r["sim"], r["filter"], r["controller"]))
+    out.sort(key=lambda r: (r["sim"], FILTERS.index(r["filter"]), r["controller"]))
     return out
 
 
@@ -162,12 +192,12 @@ def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary:
         if "mean_tracking_error" not in r:
-            lines.append(f"| {r['sim']} | {r['controller']} | {'on' if r['filter'] else 'off'}"
+            lines.append(f"| {r['sim']} | {r['controller']} | {r['filter']}"
                          f" | {r['runs']} (all failed) |" + " – |" * (len(head) - 4))
             continue
         failed = f" ({r['failed_runs']} failed)" if r["failed_runs"] else ""
-        cells = [r["sim"], r["controller"], "on" if r["filter"] else "off",
-                 f"{r['runs']}{failed}", str(r["runs_with_collision"]),
+        cells = [r["sim"], r["controller"], r["filter"], f"{r['runs']}{failed}",
+                 str(r["runs_with_collision"]),
                  str(r["collision_steps"]), _f(r["worst_clearance"], 3),
                  _f(r["mean_tracking_error"], 1), _f(r["ratio_to_baseline"], 2),
                  str(r["solver_failures"]), str(r["recoveries"]), str(r["interventions"]),
@@ -209,7 +239,7 @@ def per_scenario_table(pairs: Sequence[dict[str, Any]]) -> str:
     head += ["CEC / GPI"] if ratio else []
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in pairs:
-        cells = [p["sim"], "on" if p["filter"] else "off", p["scenario"]]
+        cells = [p["sim"], p["filter"], p["scenario"]]
         for c in ctrls:
             v, hit = p["mean_tracking_error"].get(c), p["runs_with_collision"].get(c, 0)
             cells.append("–" if v is None else f"{v:.1f}" + (f" ({hit} hit)" if hit else ""))
@@ -221,7 +251,7 @@ def per_scenario_table(pairs: Sequence[dict[str, Any]]) -> str:
             rs = [p["cec_over_gpi"] for p in pairs if (p["sim"], p["filter"]) == (sim, filt)
                   and p["cec_over_gpi"] is not None]
             if rs:
-                lines.append(f"\n{sim}, filter {'on' if filt else 'off'}: CEC / GPI median "
+                lines.append(f"\n{sim}, filter {filt}: CEC / GPI median "
                              f"{statistics.median(rs):.2f}, mean {statistics.fmean(rs):.2f}, "
                              f"max {max(rs):.2f}; CEC better on {sum(r < 1 for r in rs)} "
                              f"of {len(rs)} scenarios")
@@ -239,6 +269,7 @@ def result_json(bench: SafetyBench, summary: list[dict[str, Any]],
                        for r in rows if r.get("status") != "ok"]}
 
 
-__all__ = ["REGRESSION_SET", "SETS", "SafetyBench", "markdown_table", "per_scenario",
+__all__ = ["FILTERS", "REGRESSION_SET", "SETS", "SafetyBench", "filter_settings",
+           "markdown_table", "parse_filters", "per_scenario",
            "per_scenario_table", "result_json", "run_tasks", "scenario_files", "split_sets",
            "summarize"]
