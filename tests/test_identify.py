@@ -250,3 +250,26 @@ def test_the_first_mujoco_run_says_it_fits_the_model_unless_quiet(tmp_path):
     loud = subprocess.run(args, capture_output=True, text=True, env=env)
     assert loud.returncode == 0
     assert "fitting the MuJoCo plant's prediction model" in loud.stderr
+
+
+def test_identified_models_path_array_is_its_path_on_numbers():
+    """The CasADi evaluation of the identified model's path (the filters' hot path) gives
+    the numpy evaluation of the same equations, for every broadcast the filters use."""
+    from tracking.plants import make_simulator, plant_scenario
+    from tracking.plants.prediction import PlantModel
+    from tracking.problem.scenario import load_scenario
+
+    sc = plant_scenario("mujoco", load_scenario("lissajous"))
+    model = make_simulator("mujoco", sc, noise=False).prediction_model()
+    rng = np.random.default_rng(3)
+    for xs, us, ups in [((3,), (40, 2), (2,)), ((5, 3), (5, 2), (5, 2)),
+                        ((4, 1, 3), (1, 6, 2), (6, 2)), ((3,), (2,), (2,))]:
+        x, u, up = rng.normal(size=xs), rng.uniform(-1, 1, us), rng.uniform(-1, 1, ups)
+        for n in (1, 3, 4):
+            fast = model.path_array(x, u, up, 0.5, n)
+            slow = PlantModel.path_array(model, x, u, up, 0.5, n)
+            assert fast.shape == slow.shape == np.broadcast_shapes(xs[:-1], us[:-1]) + (n, 3)
+            np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(model.path_array(np.zeros(3), [0.5, 0.2], None, 0.5, 2)[-1],
+                               model.step(np.zeros(3), np.array([0.5, 0.2]), None, 0.5),
+                               atol=1e-12)

@@ -47,6 +47,7 @@ from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
 
 GROW = 3  # cells the successor box is grown by to rank controls outside the kernel
+NEAREST_FIRST = 8  # replacement candidates checked one by one before the rest at once
 
 
 def box_cells(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: np.ndarray,
@@ -159,12 +160,33 @@ class KernelFilter(Wrapper):
 
     def _nominal_ok(self, state: np.ndarray, u: np.ndarray) -> bool:
         """:meth:`admissible` for the nominal control alone, in slices (the hot path)."""
-        if self.model.swept:
-            return bool(self.admissible(state, u[None, :])[0])
         kern = self.kernel
+        if self.model.swept:
+            y, p, node, path_ok = self._successors(state, u[None, :])
+            return bool(path_ok[0]) and box_inside(kern, kern.viable if node[0] else
+                                                   kern.entry, y[0], int(p[0]))
         y = self.model.step(state, u, self.u_prev, self.check.dt)
-        p = int(prev_cell(kern.prev, kern.prev_shape, u))
+        p = int(prev_cell(kern.prev, kern.prev_shape, u)) if len(kern.prev) > 1 else 0
         return box_inside(kern, kern.viable, y, p)
+
+    def _nearest_admissible(self, state: np.ndarray, U: np.ndarray,
+                            nominal: np.ndarray) -> int | None:
+        """The index of the admissible control of ``U`` nearest the nominal
+        (range-normalised; the first of equals), or None: the successors of all at once,
+        then the boxes of the ``NEAREST_FIRST`` nearest one by one, then the rest's at once."""
+        d = (((U - nominal) * self._scale) ** 2).sum(-1)
+        kern = self.kernel
+        order = np.argsort(d, kind="stable")
+        head, rest = order[:NEAREST_FIRST], order[NEAREST_FIRST:]
+        y, p, node, path_ok = self._successors(state, U[head])
+        for n, i in enumerate(head):
+            if path_ok[n] and box_inside(kern, kern.viable if node[n] else kern.entry, y[n],
+                                         int(p[n])):
+                return int(i)
+        if not len(rest):
+            return None
+        ok = self.admissible(state, U[rest])
+        return int(rest[np.argmax(ok)]) if ok.any() else None
 
     def _best_margin(self, state: np.ndarray, U: np.ndarray, nominal: np.ndarray) -> int:
         """Outside the kernel: the control whose grown successor box holds the largest share
@@ -186,10 +208,9 @@ class KernelFilter(Wrapper):
         if self._nominal_ok(state, nominal):
             return nominal
         U = np.concatenate([self._grid, self.check.grid(nominal)])
-        ok = self.admissible(state, U)
-        if ok.any():
-            d = (((U - nominal) * self._scale) ** 2).sum(-1)
-            i = int(np.argmin(np.where(ok, d, np.inf)))
+        found = self._nearest_admissible(state, U, nominal)
+        if found is not None:
+            i = found
         else:
             self.outside_steps += 1
             if not self._warned:

@@ -123,7 +123,7 @@ def swept(model: PlantModel, x: Any, U: np.ndarray, u_prev: Any, dt: float,
     (broadcast over leading axes): shape (..., n, 3)."""
     U = np.asarray(U, dtype=float)
     up = np.broadcast_to(np.asarray(u_prev, dtype=float), U.shape)
-    return np.stack(model.path(np.asarray(x, dtype=float), U, up, dt, n), axis=-2)
+    return model.path_array(x, U, up, dt, n)
 
 
 class ClearanceCheck:

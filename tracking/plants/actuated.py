@@ -21,8 +21,12 @@ The parameters are fitted by :mod:`tracking.plants.identify`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 from typing import Any
+
+import casadi as ca
+import numpy as np
 
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import _join, _lib, _split
@@ -101,6 +105,27 @@ class ActuatedUnicycle(PlantModel):
 
     def step(self, x: Any, u: Any, u_prev: Any, dt: float) -> Any:
         return self.path(x, u, u_prev, dt, 1)[-1]
+
+    def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
+        """:meth:`path` on numbers through a CasADi function of it (built once per dt and
+        n): some 40× faster than numpy for one pose, a few times for a hundred."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        up = u if u_prev is None else np.asarray(u_prev, dtype=float)
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], up.shape[:-1])
+        cols = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1]).T
+                for a in (x, u, up)]
+        m = cols[0].shape[1]
+        out = np.asarray(_path_function(self, float(dt), int(n))(*cols))  # (3, m·n)
+        return out.reshape(3, m, n).transpose(1, 2, 0).reshape(lead + (n, 3))
+
+
+@functools.lru_cache(maxsize=64)
+def _path_function(model: ActuatedUnicycle, dt: float, n: int):
+    """``model.path`` as a CasADi function (x, u, u_prev) -> the n poses as columns of a
+    3 × n matrix; called with m columns of inputs it returns m such blocks side by side."""
+    x, u, up = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("u_prev", 2)
+    return ca.Function("path", [x, u, up], [ca.horzcat(*model.path(x, u, up, dt, n))])
 
 
 def _axpy(x: list, a: float, y) -> list:

@@ -51,6 +51,16 @@ class PlantModel(ABC):
     def path(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> list:
         """The poses at s·dt, s = 1/n, …, 1 along the step (a list of n poses)."""
 
+    def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
+        """:meth:`path` on numbers, stacked: poses of shape (..., n, 3) for inputs
+        broadcast over their leading axes. A model whose step costs many numpy operations
+        evaluates it through a CasADi function of :meth:`path` instead (the same
+        equations, built once per dt and n)."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        up = u if u_prev is None else np.broadcast_to(np.asarray(u_prev, dtype=float), u.shape)
+        return np.stack(self.path(x, u, up, dt, n), axis=-2)
+
     def params(self) -> dict[str, Any]:
         """The model's parameters, for result files and fingerprints."""
         return {}
