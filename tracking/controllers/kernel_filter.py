@@ -42,6 +42,11 @@ from tracking.controllers.kernel import (
     prev_cell,
 )
 from tracking.controllers.plugins import check_control
+from tracking.controllers.safe_probability import (
+    ProbabilitySpec,
+    probability_for,
+    share_at_least,
+)
 from tracking.controllers.safety import ClearanceCheck, SafetyOptions, swept
 from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
@@ -109,8 +114,7 @@ class KernelFilter(Wrapper):
         super().reset(scenario, model)
         o = self.options
         self.margin = ClearancePolicy.from_options(scenario, safety=o).kernel_margin()
-        self.spec = KernelSpec(k=o.k, margin=self.margin)
-        self.kernel = kernel_for(scenario, self.model, self.spec)
+        self._make_set(scenario)
         self.check = ClearanceCheck(scenario, self.model,
                                     dataclasses.replace(o, margin=self.margin))
         self._path_need = model_error(self.model)[0] + self.check.sag
@@ -119,6 +123,34 @@ class KernelFilter(Wrapper):
         self._scale = 1.0 / (scenario.robot.u_max - scenario.robot.u_min)
         self.outside_steps = 0
         self._warned = False
+
+    def _make_set(self, scenario: Scenario) -> None:
+        """The safe set the filter keeps the robot in (``self.kernel``): here the robust
+        viability kernel."""
+        self.spec = KernelSpec(k=self.options.k, margin=self.margin)
+        self.kernel = kernel_for(scenario, self.model, self.spec)
+
+    def _fits(self, y: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
+        """For successors ``y`` (M, 3) with previous-command cells ``p``: True where the
+        disturbance box lies in the kernel (its entry set where not ``node``)."""
+        kern = self.kernel
+        ok = np.zeros(len(y), dtype=bool)
+        for cells, sel in ((kern.viable, node), (kern.entry, ~node)):
+            if sel.any():
+                n, good = box_cells(kern, cells, y[sel], p[sel])
+                ok[sel] = good == n
+        return ok
+
+    def _fits_one(self, y: np.ndarray, p: int, node: bool) -> bool:
+        """:meth:`_fits` for one successor, in slices (the hot path)."""
+        kern = self.kernel
+        return box_inside(kern, kern.viable if node else kern.entry, y, p)
+
+    def _outside_score(self, y: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Outside the set, how near each successor is to it: the share of kernel (entry)
+        cells in its disturbance box grown by GROW cells."""
+        n, good = box_cells(self.kernel, self.kernel.entry, y, p, grow=GROW)
+        return good / np.maximum(n, 1)
 
     def act(self, k: int, state: np.ndarray) -> np.ndarray:
         # the wrapped controller's control is checked before it is filtered (a plugin's
@@ -150,24 +182,17 @@ class KernelFilter(Wrapper):
         """True for each control of ``U`` (M, 2) whose successor box lies in the kernel
         (entry set for an off-node control of a lagged model) and whose path keeps clear."""
         y, p, node, path_ok = self._successors(state, U)
-        kern = self.kernel
-        ok = np.zeros(len(U), dtype=bool)
-        for cells, sel in ((kern.viable, node), (kern.entry, ~node)):
-            if sel.any():
-                n, good = box_cells(kern, cells, y[sel], p[sel])
-                ok[sel] = good == n
-        return ok & path_ok
+        return self._fits(y, p, node) & path_ok
 
     def _nominal_ok(self, state: np.ndarray, u: np.ndarray) -> bool:
         """:meth:`admissible` for the nominal control alone, in slices (the hot path)."""
         kern = self.kernel
         if self.model.swept:
             y, p, node, path_ok = self._successors(state, u[None, :])
-            return bool(path_ok[0]) and box_inside(kern, kern.viable if node[0] else
-                                                   kern.entry, y[0], int(p[0]))
+            return bool(path_ok[0]) and self._fits_one(y[0], int(p[0]), bool(node[0]))
         y = self.model.step(state, u, self.u_prev, self.check.dt)
         p = int(prev_cell(kern.prev, kern.prev_shape, u)) if len(kern.prev) > 1 else 0
-        return box_inside(kern, kern.viable, y, p)
+        return self._fits_one(y, p, True)
 
     def _nearest_admissible(self, state: np.ndarray, U: np.ndarray,
                             nominal: np.ndarray) -> int | None:
@@ -175,13 +200,11 @@ class KernelFilter(Wrapper):
         (range-normalised; the first of equals), or None: the successors of all at once,
         then the boxes of the ``NEAREST_FIRST`` nearest one by one, then the rest's at once."""
         d = (((U - nominal) * self._scale) ** 2).sum(-1)
-        kern = self.kernel
         order = np.argsort(d, kind="stable")
         head, rest = order[:NEAREST_FIRST], order[NEAREST_FIRST:]
         y, p, node, path_ok = self._successors(state, U[head])
         for n, i in enumerate(head):
-            if path_ok[n] and box_inside(kern, kern.viable if node[n] else kern.entry, y[n],
-                                         int(p[n])):
+            if path_ok[n] and self._fits_one(y[n], int(p[n]), bool(node[n])):
                 return int(i)
         if not len(rest):
             return None
@@ -192,8 +215,7 @@ class KernelFilter(Wrapper):
         """Outside the kernel: the control whose grown successor box holds the largest share
         of kernel (entry) cells; ties by clearance, then nearness to the nominal."""
         y, p, _, path_ok = self._successors(state, U)
-        n, good = box_cells(self.kernel, self.kernel.entry, y, p, grow=GROW)
-        share = good / np.maximum(n, 1) + path_ok
+        share = self._outside_score(y, p) + path_ok
         clear = self.check.clearance(y[:, :2])
         d = (((U - nominal) * self._scale) ** 2).sum(-1)
         best = share >= share.max() - 1e-9
@@ -225,17 +247,54 @@ class KernelFilter(Wrapper):
         return U[i].copy()
 
     def info(self) -> dict[str, Any]:
-        kern = self.kernel
         return {**self.inner.info(),
-                "safety": {"filter": True, "method": "kernel", "k": self.spec.k,
-                           "margin": self.margin, "interventions": self.interventions,
-                           "steps_outside": self.outside_steps,
-                           "leave_probability": leave_probability(self.spec.k),
-                           "kernel": {"key": kern.key, "box": list(kern.box),
-                                      "viable_share": kern.info["viable_cells"]
-                                      / max(kern.info["free_cells"], 1),
-                                      "compute_time_s": kern.info["time_s"]}}}
+                "safety": {"filter": True, "margin": self.margin,
+                           "interventions": self.interventions,
+                           "steps_outside": self.outside_steps, **self._set_info()}}
+
+    def _set_info(self) -> dict[str, Any]:
+        kern = self.kernel
+        return {"method": "kernel", "k": self.spec.k,
+                "leave_probability": leave_probability(self.spec.k),
+                "kernel": {"key": kern.key, "box": list(kern.box),
+                           "viable_share": kern.info["viable_cells"]
+                           / max(kern.info["free_cells"], 1),
+                           "compute_time_s": kern.info["time_s"]}}
+
+
+class ProbabilityFilter(KernelFilter):
+    """The filter on the safe-probability set (``safety.method = "probability"``,
+    :mod:`tracking.controllers.safe_probability`): a control is admissible when the
+    probability of staying clear for the horizon from its successor (the model's exact
+    prediction, read at its nearest node) is at least 1 − ``safety.delta``, and, on a
+    plant that moves continuously, its swept path keeps clear. The rest (nearest admissible
+    control, outside: the control of the highest probability) is the kernel filter's. On
+    a lagged model a command between the previous-command nodes is read at the nearest
+    node (the next step, from the exact command, reads again)."""
+
+    def _make_set(self, scenario: Scenario) -> None:
+        o = self.options
+        self.spec = ProbabilitySpec(horizon=o.horizon, margin=self.margin)
+        self.kernel = probability_for(scenario, self.model, self.spec)
+        self.level = 1.0 - o.delta
+
+    def _fits(self, y: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
+        return self.kernel.value(y, p) >= self.level
+
+    def _fits_one(self, y: np.ndarray, p: int, node: bool) -> bool:
+        return bool(self.kernel.value(y[None, :], np.array([p]))[0] >= self.level)
+
+    def _outside_score(self, y: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return self.kernel.value(y, p)
+
+    def _set_info(self) -> dict[str, Any]:
+        safe = self.kernel
+        return {"method": "probability", "delta": self.options.delta,
+                "horizon": self.spec.horizon,
+                "probability": {"key": safe.key, "steps": safe.info["steps"],
+                                "safe_share": share_at_least(safe, self.level),
+                                "compute_time_s": safe.info["time_s"]}}
 
 
 
-__all__ = ["GROW", "KernelFilter", "box_cells", "box_inside"]
+__all__ = ["GROW", "KernelFilter", "ProbabilityFilter", "box_cells", "box_inside"]

@@ -81,10 +81,13 @@ class SafetyOptions:
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
     n_v: int = 6  # control grid searched when the nominal control is not admissible
     n_w: int = 11
-    # the filter: "sampled" (this module's barrier check on backup manoeuvres) or "kernel"
-    # (a computed robust viability kernel, tracking.controllers.kernel_filter; docs/safety.md)
-    method: Literal["sampled", "kernel"] = "sampled"
+    # the filter: "sampled" (this module's barrier check on backup manoeuvres), "kernel"
+    # (a computed robust viability kernel) or "probability" (a computed probability of
+    # staying clear), both in tracking.controllers.kernel_filter; docs/safety.md
+    method: Literal["sampled", "kernel", "probability"] = "sampled"
     k: float = 3.0  # kernel: the disturbance box is ±k·σ plus the model's error bound
+    delta: float = 1e-3  # probability: the most probability of a collision kept to ...
+    horizon: int = 20  # ... over this many periods
 
     def __post_init__(self):
         if not (math.isfinite(self.margin) and (self.margin >= 0 or self.margin == -1)):
@@ -100,6 +103,10 @@ class SafetyOptions:
             raise OptionError("decay", f"must be in (0, 1], got {self.decay}")
         if not (math.isfinite(self.k) and self.k > 0):
             raise OptionError("k", f"must be a number > 0, got {self.k}")
+        if not (math.isfinite(self.delta) and 0.0 < self.delta < 1.0):
+            raise OptionError("delta", f"must be a probability in (0, 1), got {self.delta}")
+        if self.horizon < 1:
+            raise OptionError("horizon", f"must be an integer >= 1, got {self.horizon}")
         for key, low in (("backup_steps", 0), ("path_samples", 1), ("n_v", 2), ("n_w", 2)):
             if getattr(self, key) < low:
                 raise OptionError(key, f"must be an integer >= {low}, got {getattr(self, key)}")
@@ -389,7 +396,8 @@ def wrap_safety(controller: Controller, values: dict[str, Any] | None) -> Contro
 # The filters by ``safety.method``; the kernel filter builds on this module, so the
 # registry imports it when asked (as the controllers' registry does).
 FILTERS = {"sampled": "tracking.controllers.safety:SafetyFilter",
-           "kernel": "tracking.controllers.kernel_filter:KernelFilter"}
+           "kernel": "tracking.controllers.kernel_filter:KernelFilter",
+           "probability": "tracking.controllers.kernel_filter:ProbabilityFilter"}
 
 
 __all__ = ["BLIND_MARGIN", "FILTERS", "ClearanceCheck", "SafetyFilter", "SafetyOptions",
