@@ -10,6 +10,12 @@ import resource
 import numpy as np
 
 from tracking.controllers.kernel import KernelSpec, kernel_for
+from tracking.controllers.kernel_grid import prev_cell
+from tracking.controllers.safe_probability import (
+    ProbabilitySpec,
+    probability_for,
+    share_at_least,
+)
 from tracking.controllers.safety import SafetyOptions
 from tracking.core.errors import UserError
 from tracking.core.files import check_outputs
@@ -24,8 +30,9 @@ HEADINGS = (0.0, 0.5 * math.pi, math.pi, -0.5 * math.pi)  # the slices drawn
 
 def register(sub) -> None:
     p = sub.add_parser("safety", help="the safety filter's computed safe set",
-                       description="The robust viability kernel the kernel safety filter "
-                       "(--set safety.method=kernel) keeps the robot in.")
+                       description="The computed safe sets the safety filter keeps the robot "
+                       "in: the robust viability kernel (--set safety.method=kernel) and the "
+                       "safe-probability set (--set safety.method=probability).")
     ssub = p.add_subparsers(dest="safety_command", metavar="ACTION", parser_class=type(p))
     ssub.required = True
     k = ssub.add_parser("kernel", help="compute the kernel and draw its slices",
@@ -33,7 +40,8 @@ def register(sub) -> None:
                         "model (or take it from the cache), print its figures and, with "
                         "--plot, draw its slices at a few headings over the arena (the "
                         "robot at rest before, on a plant with lag). Options: "
-                        "--set safety.k=3, safety.margin=0.")
+                        "--set safety.k=3, safety.margin=0; --set safety.method=probability "
+                        "for the safe-probability set (safety.delta, safety.horizon).")
     add_problem_arguments(k)
     k.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="the plant whose prediction model the kernel is computed on "
@@ -54,6 +62,8 @@ def cmd_kernel(args: argparse.Namespace) -> int:
     options = build_options(SafetyOptions, "safety", option_sets.get("safety"))
     scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
     model = make_simulator(args.sim, scenario, noise=False).prediction_model()
+    if options.method == "probability":
+        return _probability(args, options, scenario, model)
     kernel = kernel_for(scenario, model, KernelSpec(k=options.k,
                                                     margin=max(options.margin, 0.0)))
     info = kernel.info
@@ -73,23 +83,57 @@ def cmd_kernel(args: argparse.Namespace) -> int:
     return 0
 
 
-def plot_kernel(kernel, scenario, path: str):
+def _probability(args, options, scenario, model) -> int:
+    """``--set safety.method=probability``: the safe-probability set instead."""
+    spec = ProbabilitySpec(horizon=options.horizon, margin=max(options.margin, 0.0))
+    safe = probability_for(scenario, model, spec)
+    info, level = safe.info, 1.0 - options.delta
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    print(f"safe probability: {scenario.name} on {args.sim} ({model.name} model), key "
+          f"{safe.key}")
+    print(f"grid: {len(safe.x)} x {len(safe.y)} x {len(safe.theta)} headings x "
+          f"{len(safe.prev)} previous commands; {info['controls']} controls")
+    sig = info["noise_cells"]
+    print(f"noise: σ = {sig[0] * safe.hx:.3f} m, {sig[1] * safe.hy:.3f} m, "
+          f"{sig[2] * safe.htheta:.4f} rad a period (the model's error bound included)")
+    print(f"safe: {share_at_least(safe, level):.1%} of the collision-free cells keep clear "
+          f"for {spec.horizon} periods with probability >= {level:g} (delta = "
+          f"{options.delta:g}); {info['steps']} backward steps, computed in "
+          f"{info['time_s']:.1f} s; peak memory (process RSS) {peak:.2f} GB")
+    if args.plot:
+        print(f"wrote {plot_kernel(safe, scenario, args.plot, level)}")
+    return 0
+
+
+def plot_kernel(kernel, scenario, path: str, level: float | None = None):
     """The kernel's slices at :data:`HEADINGS` (the previous command at rest), over the
-    arena: green where the robot may be with that heading."""
+    arena: green where the robot may be with that heading. For a safe-probability set
+    (``level`` given): its probability of staying clear, dark green from ``level`` up."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(HEADINGS), figsize=(4.2 * len(HEADINGS), 4.6))
     rest = np.clip(np.zeros(2), scenario.robot.u_min, scenario.robot.u_max)
-    p = int(kernel.prev_index(rest))
+    p = int(prev_cell(kernel.prev, kernel.prev_shape, rest)) if len(kernel.prev) > 1 else 0
     extent = (kernel.x[0] - kernel.hx / 2, kernel.x[-1] + kernel.hx / 2,
               kernel.y[0] - kernel.hy / 2, kernel.y[-1] + kernel.hy / 2)
     for ax, th in zip(axes, HEADINGS, strict=True):
         t = int(np.rint((th + math.pi) / kernel.htheta)) % len(kernel.theta)
-        ax.imshow(kernel.viable[p, t].T, origin="lower", extent=extent, cmap="Greens",
-                  vmin=0, vmax=1.6, interpolation="nearest")
+        if level is None:
+            ax.imshow(kernel.viable[p, t].T, origin="lower", extent=extent, cmap="Greens",
+                      vmin=0, vmax=1.6, interpolation="nearest")
+        else:
+            W = kernel.W[p, t]
+            ax.imshow(np.where(W >= level, 1.0, 0.55 * W).T, origin="lower",
+                      extent=extent, cmap="Greens", vmin=0, vmax=1.6,
+                      interpolation="nearest")
         draw_arena(ax, scenario)
         ax.arrow(0.0, 0.0, 0.5 * math.cos(th), 0.5 * math.sin(th), width=0.04, color="k")
         ax.set_title(f"heading {math.degrees(kernel.theta[t]):.0f}°")
-    fig.suptitle(f"safety kernel of {scenario.name} (green: safe to be there with the "
-                 f"heading of the arrow; ±{kernel.box[0]:.2f} m disturbance box)")
+    if level is None:
+        fig.suptitle(f"safety kernel of {scenario.name} (green: safe to be there with the "
+                     f"heading of the arrow; ±{kernel.box[0]:.2f} m disturbance box)")
+    else:
+        fig.suptitle(f"safe probability of {scenario.name} (dark green: clear for "
+                     f"{kernel.info['spec']['horizon']} periods with probability >= "
+                     f"{level:g} with the heading of the arrow; paler: lower)")
     fig.tight_layout()
     return save(fig, plt, path)

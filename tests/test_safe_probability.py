@@ -1,0 +1,163 @@
+"""The safe-probability set and the filter on it (safety.method = probability): real sets,
+real runs; the recursion and the rollouts that judge it are written out here."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter1d
+
+from tracking.controllers import make_controller
+from tracking.controllers.safe_probability import (
+    ProbabilitySpec,
+    SafeProbability,
+    compute_probability,
+    probability_for,
+)
+from tracking.experiments.run import run
+from tracking.plants import make_simulator, plant_scenario
+from tracking.plants.prediction import EulerModel
+from tracking.problem.scenario import load_scenario
+
+SCENARIO = "tracking/scenarios/generated/gen-11-000.toml"  # the baseline alone collides
+PROBABILITY = {"filter": True, "method": "probability"}
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
+    yield
+    mp.undo()
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return plant_scenario("kinematic", load_scenario(SCENARIO))
+
+
+@pytest.fixture(scope="module")
+def safe(cache, scenario) -> SafeProbability:
+    return probability_for(scenario, EulerModel(), ProbabilitySpec())
+
+
+def test_recursion_by_brute_force_on_a_coarse_grid():
+    """V_{j+1}(x) = 1_free(x) · max_u (G * V_j)(nearest node of F(x, u)), node by node and
+    control by control here, gives the set's values (to the 16-bit rounding). The noise is
+    raised to spread over neighbouring cells of the coarse grid."""
+    scenario = plant_scenario("kinematic", load_scenario(SCENARIO, {
+        "noise.sigma": [0.1, 0.1, 0.05]}))
+    spec = ProbabilitySpec(cell=0.25, headings=8, n_v=3, n_w=3, horizon=4, tol=0.0)
+    fast = compute_probability(scenario, EulerModel(), spec)
+    assert fast.info["steps"] == 4
+    x, y, th = fast.x, fast.y, fast.theta
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    clear = scenario.arena.clearance(np.stack([X, Y], -1), scenario.robot.radius)
+    free = (clear >= 0.5 * math.hypot(fast.hx, fast.hy)).astype(float)
+    s = [sig / h for sig, h in zip(scenario.noise.sigma, (fast.hx, fast.hy, fast.htheta),
+                                   strict=True)]
+
+    def blur(V):
+        for axis, sig, mode in ((1, s[0], "constant"), (2, s[1], "constant"), (0, s[2], "wrap")):
+            if sig > 1e-3:
+                V = gaussian_filter1d(V, sig, axis=axis, mode=mode, cval=0.0, truncate=3.0)
+        return V
+
+    lo, hi = scenario.robot.u_min, scenario.robot.u_max
+    U = [np.array([v, w]) for v in np.linspace(lo[0], hi[0], 3)
+         for w in np.linspace(lo[1], hi[1], 3)]
+    V = np.broadcast_to(free, (len(th),) + free.shape).copy()
+    for _ in range(4):
+        W, new = blur(V), np.zeros_like(V)
+        for t, i, j in zip(*np.nonzero(V > 0), strict=True):
+            best = 0.0
+            for u in U:
+                nx_ = np.array([x[i], y[j], th[t]]) + scenario.dt * np.array(
+                    [math.cos(th[t]) * u[0], math.sin(th[t]) * u[0], u[1]])
+                a = int(round((nx_[0] - x[0]) / fast.hx))
+                b = int(round((nx_[1] - y[0]) / fast.hy))
+                c = int(round((nx_[2] + math.pi) / fast.htheta)) % len(th)
+                if 0 <= a < len(x) and 0 <= b < len(y):
+                    best = max(best, W[c, a, b])
+            new[t, i, j] = best * free[i, j]
+        V = new
+    assert 0.05 < (V > 0.999).mean() < (free > 0).mean()  # something is lost, not all
+    np.testing.assert_allclose(fast.W[0], blur(V), atol=5 * 4 / 65535)
+
+
+def test_doomed_state_is_unsafe_and_open_space_safe(safe, scenario):
+    cx, cy, r = scenario.arena.obstacles[1]
+    against = np.array([cx, cy - r - 0.03, math.pi / 2])  # 3 cm from it, facing it
+    assert safe.at(against, np.zeros(2)) < 0.5
+    for th in np.linspace(-math.pi, math.pi, 16, endpoint=False):
+        assert safe.at(np.array([1.5, -2.0, th]), np.zeros(2)) > 0.999
+    # facing an obstacle 0.3 m away is safe here: the robot can turn away before Gaussian
+    # noise (σ 4 cm a period) brings it in, where the robust kernel's worst case cannot
+    assert safe.at(np.array([cx, cy - r - 0.3, math.pi / 2]), np.zeros(2)) > 0.999
+
+
+def test_greedy_rollouts_from_the_set_stay_clear_as_promised(safe, scenario):
+    """300 states with W >= 0.999, each rolled out for the horizon by the control of the
+    highest W (the plant's Euler step, the scenario's Gaussian noise, continuous states,
+    written out here): collisions are as rare as the set says, up to the grid's error."""
+    rng = np.random.default_rng(7)
+    p, t, i, j = np.nonzero(safe.W >= 0.999)
+    pick = rng.choice(len(i), 300, replace=False)
+    lo, hi = scenario.robot.u_min, scenario.robot.u_max
+    U = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 6), np.linspace(lo[1], hi[1], 11),
+                             indexing="ij"), -1).reshape(-1, 2)
+    sigma, dt, hit = np.asarray(scenario.noise.sigma), scenario.dt, 0
+    for n in pick:
+        x = np.array([safe.x[i[n]], safe.y[j[n]], safe.theta[t[n]]])
+        for _ in range(20):
+            nxt = x + dt * np.stack([np.cos(x[2]) * U[:, 0], np.sin(x[2]) * U[:, 0],
+                                     U[:, 1]], -1)
+            x = nxt[int(np.argmax(safe.at(nxt, U)))] + rng.normal(0.0, sigma)
+            if scenario.arena.clearance(x[:2], scenario.robot.radius) < 0:
+                hit += 1
+                break
+    assert hit <= 3  # 0.3 expected at δ = 1e-3; the grid's nearest-node error allowed
+
+
+@pytest.mark.parametrize("sim", ["kinematic", "mujoco"])
+def test_filtered_baseline_no_longer_collides(cache, sim):
+    sc = plant_scenario(sim, load_scenario(SCENARIO))
+    alone = run(sc, make_simulator(sim, sc), make_controller("baseline"), seed=0)
+    assert alone.metrics["collisions"] > 0
+    c = make_controller("baseline", None, PROBABILITY)
+    res = run(sc, make_simulator(sim, sc), c, seed=0)
+    assert res.metrics["collisions"] == 0 and res.metrics["min_clearance"] > 0.0
+    info = c.info()["safety"]
+    assert info["method"] == "probability" and info["delta"] == 1e-3
+    assert info["interventions"] > 0 and c.counters()["interventions"] == info["interventions"]
+    assert 0.5 < info["probability"]["safe_share"] < 1.0
+
+
+def test_cache_roundtrip_and_damaged_file(safe, tmp_path):
+    from tracking.core.errors import UserError
+
+    path = tmp_path / "p.npz"
+    safe.save(path)
+    back = SafeProbability.load(path)
+    assert back.key == safe.key and np.array_equal(back.W, safe.W)
+    path.write_bytes(b"not a set")
+    with pytest.raises(UserError, match="not a readable safe-probability file"):
+        SafeProbability.load(path)
+
+
+def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):
+    from tracking.interfaces.cli import main
+
+    png = tmp_path / "p.png"
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",
+                 "safety.method=probability", "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "safe probability:" in out and "probability >= 0.999" in out
+    assert png.stat().st_size > 10_000
+    for bad, key in (("safety.delta=0", "safety.delta"), ("safety.horizon=0", "safety.horizon")):
+        assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",
+                     "safety.method=probability", "--set", bad]) == 2
+        err = capsys.readouterr().err
+        assert key in err and len(err.strip().splitlines()) == 1
