@@ -3,9 +3,13 @@ regression set, baseline, CEC and GPI, both plants, filter off and on, seeds 0-4
 tabulate its figures.
 
     python scripts/safety_table.py [--update-readme] [--keep DIR] [bench options ...]
+    python scripts/safety_table.py --from-json K.json M.json [--update-readme]
 
-Options after the script's own go to `tracking bench safety` unchanged, e.g. a quick
-subset: `--controllers baseline,cec --sims kinematic --seeds 0-1 --set time.duration=20`.
+Options after the script's own go to `tracking bench safety` unchanged; `--from-json`
+tabulates results the bench already wrote (`--json`), one file per plant say, in order.
+
+A quick subset: `--controllers baseline,cec --sims kinematic --seeds 0-1 --set
+time.duration=20`.
 """
 
 from __future__ import annotations
@@ -60,17 +64,40 @@ def table(r: dict, extra: list[str]) -> str:
         f"({what}; {machine()}; shared machine, medians).")
 
 
+def merged(paths: list[str]) -> tuple[dict, list[str]]:
+    """Bench results read back and joined (their summaries in order), with the bench
+    command each came from."""
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    first = parts[0]
+    for r in parts[1:]:
+        if (r["scenarios"], r["seeds"], r["noise"]) != (first["scenarios"], first["seeds"],
+                                                       first["noise"]):
+            raise SystemExit("--from-json: the results are of different scenarios, seeds "
+                             "or noise")
+    commands = [f"tracking bench safety --controllers {','.join(r['controllers'])} --sims "
+                f"{','.join(r['sims'])} --filter {','.join(map(str, r['filters']))} --seeds "
+                f"{r['seeds'][0]}-{r['seeds'][-1]}" for r in parts]
+    return {**first, "summary": [s for r in parts for s in r["summary"]]}, commands
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--update-readme", action="store_true")
     ap.add_argument("--keep", metavar="DIR", help="keep the benchmark's JSON file here")
+    ap.add_argument("--from-json", nargs="+", metavar="JSON",
+                    help="tabulate these bench results instead of running the bench")
     args, extra = ap.parse_known_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(args.keep or tmp)
-        out.mkdir(parents=True, exist_ok=True)
-        result = run_bench(extra, out)
-    text = table(result, extra)
+    if args.from_json:
+        result, commands = merged(args.from_json)
+        text = table(result, ["--from-json", *(Path(p).name for p in args.from_json)])
+        text += "\n\nThe results: " + "; ".join(f"`{c}`" for c in commands) + "."
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(args.keep or tmp)
+            out.mkdir(parents=True, exist_ok=True)
+            result = run_bench(extra, out)
+        text = table(result, extra)
     print(text)
     if args.update_readme:
         splice_readme("safety", text)

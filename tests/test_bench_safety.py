@@ -85,21 +85,22 @@ def test_bench_safety_bad_input_is_one_line(cli, args, words):
 
 
 def test_bench_safety_puts_every_filter_side_by_side(cli, subset, tmp_path):
-    """--filter off,sampled,kernel: one row per filter, each from runs with that filter."""
+    """--filter off,sampled,kernel,probability: one row per filter, each from its runs."""
     out = tmp_path / "f.json"
     code, stdout, err = cli("bench", "safety", "--scenarios", subset, "--controllers",
                             "baseline", "--sims", "kinematic", "--seeds", "0", "--filter",
-                            "off,sampled,kernel", "--set", "time.duration=20", "--workers",
-                            "1", "--json", out)
+                            "off,sampled,kernel,probability", "--set", "time.duration=20",
+                            "--workers", "1", "--json", out)
     assert code == 0, err
-    assert "filter off,sampled,kernel" in stdout
+    assert "filter off,sampled,kernel,probability" in stdout
     recs = {r["filter"]: r for r in json.loads(out.read_text())["summary"]}
-    assert list(recs) == ["off", "sampled", "kernel"]
+    assert list(recs) == ["off", "sampled", "kernel", "probability"]
     assert recs["off"]["interventions"] == 0
-    assert recs["sampled"]["interventions"] > 0 and recs["kernel"]["interventions"] > 0
+    assert all(recs[f]["interventions"] > 0 for f in ("sampled", "kernel", "probability"))
     # the baseline alone drives into the obstacles of these scenarios; the filters do not
     # agree to the run: each row is its own filter's
     assert recs["off"]["collision_steps"] > recs["kernel"]["collision_steps"]
+    assert recs["off"]["collision_steps"] > recs["probability"]["collision_steps"]
     assert recs["sampled"]["mean_tracking_error"] != recs["kernel"]["mean_tracking_error"]
     assert "filter_overhead_ms" in recs["kernel"]
     from tracking.experiments.bench.safety import parse_filters

@@ -105,6 +105,7 @@ class KernelFilter(Wrapper):
     ``interventions`` to ``counters()``."""
 
     Options = SafetyOptions
+    LABEL = "safety kernel"  # how its messages name the filter
 
     def __init__(self, inner: Controller, options: SafetyOptions | None = None):
         super().__init__(inner, options)
@@ -239,7 +240,7 @@ class KernelFilter(Wrapper):
                 self._warned = True
                 where = "starts" if k == 0 else f"is at step {k}"
                 logging.getLogger("tracking").warning(
-                    f"safety kernel: the robot {where} outside the safe set at "
+                    f"{self.LABEL}: the robot {where} outside the safe set at "
                     f"({state[0]:.2f}, {state[1]:.2f}, {state[2]:.2f}): steering by the "
                     "best margin until it is inside")
             i = self._best_margin(state, U, nominal)
@@ -271,6 +272,8 @@ class ProbabilityFilter(KernelFilter):
     control, outside: the control of the highest probability) is the kernel filter's. On
     a lagged model a command between the previous-command nodes is read at the nearest
     node (the next step, from the exact command, reads again)."""
+
+    LABEL = "safe probability"
 
     def _make_set(self, scenario: Scenario) -> None:
         o = self.options

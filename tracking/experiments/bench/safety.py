@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tracking.controllers.safety import FILTERS as SAFETY_FILTERS
 from tracking.core.errors import UserError
 from tracking.experiments.arguments import check_option_sets, parse_sets
 from tracking.experiments.executor import Executor
@@ -75,7 +76,7 @@ class SafetyBench:
 
 
 # A filter setting: off, or the filter by its ``safety.method``.
-FILTERS = ("off", "sampled", "kernel")
+FILTERS = ("off", *SAFETY_FILTERS)
 
 
 def filter_settings(label: str) -> tuple[tuple[str, Any], ...]:
