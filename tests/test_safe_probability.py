@@ -161,3 +161,12 @@ def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):
                      "safety.method=probability", "--set", bad]) == 2
         err = capsys.readouterr().err
         assert key in err and len(err.strip().splitlines()) == 1
+
+
+def test_one_pose_lookup_is_the_arrays(safe):
+    rng = np.random.default_rng(2)
+    y = np.column_stack([rng.uniform(-3.2, 3.2, 500), rng.uniform(-3.2, 3.2, 500),
+                         rng.uniform(-4, 4, 500)])
+    many = safe.value(y, np.zeros(500, dtype=int))
+    assert [safe.value_one(q, 0) for q in y] == list(many)
+    assert (many == 0).any() and (many > 0.999).any()  # off the grid and well inside

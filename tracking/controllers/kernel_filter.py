@@ -285,7 +285,7 @@ class ProbabilityFilter(KernelFilter):
         return self.kernel.value(y, p) >= self.level
 
     def _fits_one(self, y: np.ndarray, p: int, node: bool) -> bool:
-        return bool(self.kernel.value(y[None, :], np.array([p]))[0] >= self.level)
+        return self.kernel.value_one(y, p) >= self.level
 
     def _outside_score(self, y: np.ndarray, p: np.ndarray) -> np.ndarray:
         return self.kernel.value(y, p)

@@ -124,6 +124,15 @@ class SafeProbability:
         out[inside] = self.W[p[inside], t[inside], i[inside], j[inside]]
         return out
 
+    def value_one(self, y: Any, p: int) -> float:
+        """:meth:`value` for one pose (3,), in plain arithmetic (the filter's hot path)."""
+        i = round((float(y[0]) - float(self.x[0])) / self.hx)
+        j = round((float(y[1]) - float(self.y[0])) / self.hy)
+        t = round((float(y[2]) + math.pi) / self.htheta) % len(self.theta)
+        if 0 <= i < len(self.x) and 0 <= j < len(self.y):
+            return float(self.W[p, t, i, j])
+        return 0.0
+
     def save(self, path: str | Path) -> None:
         arrays = dict(format=np.array(FORMAT), version=np.array(VERSION),
                       key=np.array(self.key), info=np.array(json.dumps(self.info)),
