@@ -90,3 +90,12 @@ def record_solver_inputs():
         return calls
 
     return record
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """An empty ``XDG_CACHE_HOME`` for the module's tests (kernels, safe sets, policies)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
+    yield
+    mp.undo()

@@ -19,14 +19,6 @@ SCENARIO = "tracking/scenarios/generated/gen-11-000.toml"  # the baseline alone 
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
-    yield
-    mp.undo()
-
-
-@pytest.fixture(scope="module")
 def scenario():
     return plant_scenario("kinematic", load_scenario(SCENARIO))
 
@@ -113,16 +105,27 @@ def test_start_outside_warns_once_and_steers_out(cache, scenario, caplog):
     assert c.interventions == 2 and c.outside_steps == 2
 
 
-def test_cache_roundtrip_and_damaged_file(kernel, tmp_path):
-    path = tmp_path / "k.npz"
-    kernel.save(path)
-    back = Kernel.load(path)
-    assert back.key == kernel.key and np.array_equal(back.viable, kernel.viable)
-    path.write_bytes(b"not a kernel")
+def test_cache_roundtrip_and_damaged_file(kernel, scenario, tmp_path):
+    """Both computed sets (the kernel, the safe-probability set) read back what they wrote,
+    and a damaged file is one line naming it."""
+    from tracking.controllers.safe_probability import (
+        ProbabilitySpec,
+        SafeProbability,
+        compute_probability,
+    )
     from tracking.core.errors import UserError
 
-    with pytest.raises(UserError, match="not a readable safety kernel file"):
-        Kernel.load(path)
+    safe = compute_probability(scenario, EulerModel(), ProbabilitySpec(cell=0.2, headings=8))
+    for made, cls, array, words in ((kernel, Kernel, "viable", "safety kernel file"),
+                                    (safe, SafeProbability, "W", "safe-probability file")):
+        path = tmp_path / f"{array}.npz"
+        made.save(path)
+        back = cls.load(path)
+        assert back.key == made.key
+        assert np.array_equal(getattr(back, array), getattr(made, array))
+        path.write_bytes(b"not a set")
+        with pytest.raises(UserError, match=f"not a readable {words}"):
+            cls.load(path)
 
 
 def test_cli_kernel_plot(cache, tmp_path, capsys):

@@ -26,14 +26,6 @@ PROBABILITY = {"filter": True, "method": "probability"}
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    mp = pytest.MonkeyPatch()
-    mp.setenv("XDG_CACHE_HOME", str(tmp_path_factory.mktemp("cache")))
-    yield
-    mp.undo()
-
-
-@pytest.fixture(scope="module")
 def scenario():
     return plant_scenario("kinematic", load_scenario(SCENARIO))
 
@@ -133,18 +125,6 @@ def test_filtered_baseline_no_longer_collides(cache, sim):
     assert info["method"] == "probability" and info["delta"] == 1e-3
     assert info["interventions"] > 0 and c.counters()["interventions"] == info["interventions"]
     assert 0.5 < info["probability"]["safe_share"] < 1.0
-
-
-def test_cache_roundtrip_and_damaged_file(safe, tmp_path):
-    from tracking.core.errors import UserError
-
-    path = tmp_path / "p.npz"
-    safe.save(path)
-    back = SafeProbability.load(path)
-    assert back.key == safe.key and np.array_equal(back.W, safe.W)
-    path.write_bytes(b"not a set")
-    with pytest.raises(UserError, match="not a readable safe-probability file"):
-        SafeProbability.load(path)
 
 
 def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):

@@ -56,11 +56,13 @@ import numpy as np
 
 from tracking.controllers.kernel_grid import (
     MODEL_ERROR,
+    GridAxes,
     Setup,
     control_grid,
     lag_error,
     model_error,
     prev_cell,
+    read_set_file,
     setup,
 )
 from tracking.core.errors import UserError
@@ -93,7 +95,7 @@ def leave_probability(k: float, axes: int = 3) -> float:
 
 
 @dataclass(eq=False)
-class Kernel:
+class Kernel(GridAxes):
     """A computed kernel: its axes, its cells, how it was made."""
 
     x: np.ndarray  # (nx,) cell centres
@@ -107,18 +109,6 @@ class Kernel:
     box: tuple[float, float, float]  # the disturbance box half-widths (x, y, θ)
     key: str
     info: dict[str, Any]
-
-    @property
-    def hx(self) -> float:
-        return float(self.x[1] - self.x[0])
-
-    @property
-    def hy(self) -> float:
-        return float(self.y[1] - self.y[0])
-
-    @property
-    def htheta(self) -> float:
-        return 2.0 * math.pi / len(self.theta)
 
     def prev_index(self, u_prev: Any) -> np.ndarray:
         """The previous-command cell of each command (..., 2): the nearest node."""
@@ -162,12 +152,7 @@ class Kernel:
         path = Path(path)
         what = f"{path}: not a readable safety kernel file"
         try:
-            with np.load(path, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-            if str(a["format"]) != FORMAT or int(a["version"]) != VERSION:
-                raise ValueError("format or version")
-            x, y, theta, prev = (a[k].astype(float) for k in ("x", "y", "theta", "prev"))
-            shape = tuple(int(s) for s in a["prev_shape"])
+            a, (x, y, theta, prev), shape = read_set_file(path, FORMAT, VERSION)
             viable, entry = (np.unpackbits(a[k], axis=-1, count=int(a["ny"])).astype(bool)
                              for k in ("viable", "entry"))
             want = (len(prev), len(theta), len(x), len(y))
@@ -352,27 +337,33 @@ def cache_dir() -> Path:
     return Path(base) / "tracking" / "kernel"
 
 
+def cached(what: str, path: Path, key: str, load, compute, name: str, cache: bool = True):
+    """A computed set by its cache file: ``load(path)`` when it holds ``key``, else
+    ``compute()``, saved there (when ``cache``). A damaged file is said and recomputed."""
+    log = logging.getLogger("tracking")
+    if cache and path.is_file():
+        try:
+            found = load(path)
+            if found.key == key:
+                return found
+        except UserError as exc:  # a damaged cache entry is ours: say so and recompute
+            log.warning(f"{what}: ignoring cached {path}: {exc}")
+    log.info(f"{what}: computing it for {name} (cached in {path})")
+    made = compute()
+    if cache:
+        made.save(path)
+    return made
+
+
 def kernel_for(scenario: Scenario, model: PlantModel, spec: KernelSpec,
                cache: bool = True) -> Kernel:
     """The kernel of ``scenario`` on ``model``: from the cache, else computed and cached."""
     key = kernel_key(scenario, model, spec)
-    path = cache_dir() / f"{key}.npz"
-    log = logging.getLogger("tracking")
-    if cache and path.is_file():
-        try:
-            kernel = Kernel.load(path)
-            if kernel.key == key:
-                return kernel
-        except UserError as exc:  # a damaged cache entry is ours: say so and recompute
-            log.warning(f"safety kernel: ignoring cached {path}: {exc}")
-    log.info(f"safety kernel: computing it for {scenario.name} ({model.name} model; "
-             f"cached in {path})")
-    kernel = compute_kernel(scenario, model, spec)
-    if cache:
-        kernel.save(path)
-    return kernel
+    return cached("safety kernel", cache_dir() / f"{key}.npz", key, Kernel.load,
+                  lambda: compute_kernel(scenario, model, spec),
+                  f"{scenario.name} ({model.name} model)", cache)
 
 
-__all__ = ["Kernel", "KernelSpec", "MODEL_ERROR", "cache_dir", "compute_kernel",
+__all__ = ["Kernel", "KernelSpec", "MODEL_ERROR", "cache_dir", "cached", "compute_kernel",
            "control_grid", "kernel_for", "kernel_key", "lag_error", "leave_probability",
            "model_error"]

@@ -35,6 +35,38 @@ LAG_SAFETY = 1.1  # the measured lag error (a sampled maximum) grown by this fac
 
 
 
+class GridAxes:
+    """The cell sizes of a set on the grid (its ``x``, ``y`` and ``theta`` axes)."""
+
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+
+    @property
+    def hx(self) -> float:
+        return float(self.x[1] - self.x[0])
+
+    @property
+    def hy(self) -> float:
+        return float(self.y[1] - self.y[0])
+
+    @property
+    def htheta(self) -> float:
+        return 2.0 * math.pi / len(self.theta)
+
+
+def read_set_file(path: Any, fmt: str, version: int) -> tuple[dict, tuple, tuple[int, int]]:
+    """A set file's arrays, checked for its format and version, with its axes (x, y, θ,
+    previous commands, as floats) and previous-command shape; ValueError, KeyError or an
+    I/O error when it is not one."""
+    with np.load(path, allow_pickle=False) as z:
+        a = {k: z[k] for k in z.files}
+    if str(a["format"]) != fmt or int(a["version"]) != version:
+        raise ValueError("format or version")
+    axes = tuple(a[k].astype(float) for k in ("x", "y", "theta", "prev"))
+    return a, axes, tuple(int(s) for s in a["prev_shape"])  # type: ignore[return-value]
+
+
 def model_error(model: PlantModel) -> tuple[float, float]:
     """The one-step error bound (position per axis, heading) of ``model`` (MODEL_ERROR)."""
     return MODEL_ERROR.get(model.name, OTHER_MODEL_ERROR)
@@ -188,5 +220,6 @@ def wrap(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-__all__ = ["LAG_SAFETY", "MODEL_ERROR", "Setup", "axis", "control_grid", "lag_error",
-           "model_error", "prev_cell", "prev_nodes", "setup", "wrap"]
+__all__ = ["GridAxes", "LAG_SAFETY", "MODEL_ERROR", "Setup", "axis", "control_grid",
+           "lag_error", "model_error", "prev_cell", "prev_nodes", "read_set_file", "setup",
+           "wrap"]

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 import math
 import time
 import zipfile
@@ -48,8 +47,15 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from tracking.controllers.kernel import cache_dir
-from tracking.controllers.kernel_grid import Setup, model_error, prev_cell, setup
+from tracking.controllers.kernel import cache_dir, cached
+from tracking.controllers.kernel_grid import (
+    GridAxes,
+    Setup,
+    model_error,
+    prev_cell,
+    read_set_file,
+    setup,
+)
 from tracking.core.errors import UserError
 from tracking.core.files import atomic_output
 from tracking.plants.prediction import PlantModel
@@ -78,7 +84,7 @@ class ProbabilitySpec:
 
 
 @dataclass(eq=False)
-class SafeProbability:
+class SafeProbability(GridAxes):
     """A computed set: the grid's axes and W, the probability of staying clear."""
 
     x: np.ndarray  # (nx,) node coordinates
@@ -89,18 +95,6 @@ class SafeProbability:
     W: np.ndarray  # (np, nθ, nx, ny) float32: staying clear from a successor there
     key: str
     info: dict[str, Any]
-
-    @property
-    def hx(self) -> float:
-        return float(self.x[1] - self.x[0])
-
-    @property
-    def hy(self) -> float:
-        return float(self.y[1] - self.y[0])
-
-    @property
-    def htheta(self) -> float:
-        return 2.0 * math.pi / len(self.theta)
 
     def at(self, y: Any, u: Any) -> np.ndarray:
         """W at successor poses ``y`` (..., 3) reached with commands ``u`` (..., 2): the
@@ -147,12 +141,7 @@ class SafeProbability:
         """A set's file, checked; any defect is a one-line :class:`UserError`."""
         what = f"{path}: not a readable safe-probability file"
         try:
-            with np.load(path, allow_pickle=False) as z:
-                a = {k: z[k] for k in z.files}
-            if str(a["format"]) != FORMAT or int(a["version"]) != VERSION:
-                raise ValueError("format or version")
-            x, y, theta, prev = (a[k].astype(float) for k in ("x", "y", "theta", "prev"))
-            shape = tuple(int(s) for s in a["prev_shape"])
+            a, (x, y, theta, prev), shape = read_set_file(path, FORMAT, VERSION)
             W = a["W"].astype(np.float32)
             if W.shape != (len(prev), len(theta), len(x), len(y)) or \
                     shape[0] * shape[1] != len(prev):
@@ -279,21 +268,9 @@ def probability_for(scenario: Scenario, model: PlantModel, spec: ProbabilitySpec
                     cache: bool = True) -> SafeProbability:
     """The set of ``scenario`` on ``model``: from the cache, else computed and cached."""
     key = probability_key(scenario, model, spec)
-    path = cache_dir() / f"p-{key}.npz"
-    log = logging.getLogger("tracking")
-    if cache and path.is_file():
-        try:
-            safe = SafeProbability.load(path)
-            if safe.key == key:
-                return safe
-        except UserError as exc:  # a damaged cache entry is ours: say so and recompute
-            log.warning(f"safe probability: ignoring cached {path}: {exc}")
-    log.info(f"safe probability: computing it for {scenario.name} ({model.name} model; "
-             f"cached in {path})")
-    safe = compute_probability(scenario, model, spec)
-    if cache:
-        safe.save(path)
-    return safe
+    return cached("safe probability", cache_dir() / f"p-{key}.npz", key,
+                  SafeProbability.load, lambda: compute_probability(scenario, model, spec),
+                  f"{scenario.name} ({model.name} model)", cache)
 
 
 __all__ = ["ProbabilitySpec", "SafeProbability", "compute_probability", "noise_cells",
