@@ -16,6 +16,7 @@ from tracking.controllers.safe_probability import (
     compute_probability,
     probability_for,
 )
+from tracking.controllers.safety import SafetyOptions
 from tracking.experiments.run import run
 from tracking.plants import make_simulator, plant_scenario
 from tracking.plants.prediction import EulerModel
@@ -23,6 +24,7 @@ from tracking.problem.scenario import load_scenario
 
 SCENARIO = "tracking/scenarios/generated/gen-11-000.toml"  # the baseline alone collides
 PROBABILITY = {"filter": True, "method": "probability"}
+LEVEL = 1.0 - SafetyOptions().delta  # the filter's level by default
 
 
 @pytest.fixture(scope="module")
@@ -84,18 +86,20 @@ def test_doomed_state_is_unsafe_and_open_space_safe(safe, scenario):
     against = np.array([cx, cy - r - 0.03, math.pi / 2])  # 3 cm from it, facing it
     assert safe.at(against, np.zeros(2)) < 0.5
     for th in np.linspace(-math.pi, math.pi, 16, endpoint=False):
-        assert safe.at(np.array([1.5, -2.0, th]), np.zeros(2)) > 0.999
-    # facing an obstacle 0.3 m away is safe here: the robot can turn away before Gaussian
-    # noise (σ 4 cm a period) brings it in, where the robust kernel's worst case cannot
-    assert safe.at(np.array([cx, cy - r - 0.3, math.pi / 2]), np.zeros(2)) > 0.999
+        assert safe.at(np.array([1.5, -2.0, th]), np.zeros(2)) >= LEVEL
+    # facing an obstacle 0.35 m away is safe here: the robot can turn away before Gaussian
+    # noise (σ 4 cm a period) brings it in; the robust kernel's worst case gives up 0.5 m
+    facing = np.array([cx, cy - r - 0.35, math.pi / 2])
+    assert safe.at(facing, np.zeros(2)) >= LEVEL
 
 
 def test_greedy_rollouts_from_the_set_stay_clear_as_promised(safe, scenario):
-    """300 states with W >= 0.999, each rolled out for the horizon by the control of the
-    highest W (the plant's Euler step, the scenario's Gaussian noise, continuous states,
-    written out here): collisions are as rare as the set says, up to the grid's error."""
+    """300 states with W >= 1 − δ (the default δ, 1e-4), each rolled out for the horizon
+    by the control of the highest W (the plant's Euler step, the scenario's Gaussian noise,
+    continuous states, written out here): collisions are as rare as the set says, up to the
+    grid's error."""
     rng = np.random.default_rng(7)
-    p, t, i, j = np.nonzero(safe.W >= 0.999)
+    p, t, i, j = np.nonzero(safe.W >= LEVEL)
     pick = rng.choice(len(i), 300, replace=False)
     lo, hi = scenario.robot.u_min, scenario.robot.u_max
     U = np.stack(np.meshgrid(np.linspace(lo[0], hi[0], 6), np.linspace(lo[1], hi[1], 11),
@@ -110,7 +114,7 @@ def test_greedy_rollouts_from_the_set_stay_clear_as_promised(safe, scenario):
             if scenario.arena.clearance(x[:2], scenario.robot.radius) < 0:
                 hit += 1
                 break
-    assert hit <= 3  # 0.3 expected at δ = 1e-3; the grid's nearest-node error allowed
+    assert hit <= 2  # 0.03 expected at δ = 1e-4; the grid's nearest-node error allowed
 
 
 @pytest.mark.parametrize("sim", ["kinematic", "mujoco"])
@@ -122,7 +126,7 @@ def test_filtered_baseline_no_longer_collides(cache, sim):
     res = run(sc, make_simulator(sim, sc), c, seed=0)
     assert res.metrics["collisions"] == 0 and res.metrics["min_clearance"] > 0.0
     info = c.info()["safety"]
-    assert info["method"] == "probability" and info["delta"] == 1e-3
+    assert info["method"] == "probability" and info["delta"] == 1e-4
     assert info["interventions"] > 0 and c.counters()["interventions"] == info["interventions"]
     assert 0.5 < info["probability"]["safe_share"] < 1.0
 
@@ -134,7 +138,7 @@ def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):
     assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",
                  "safety.method=probability", "--plot", str(png)]) == 0
     out = capsys.readouterr().out
-    assert "safe probability:" in out and "probability >= 0.999" in out
+    assert "safe probability:" in out and "probability >= 0.9999" in out
     assert png.stat().st_size > 10_000
     for bad, key in (("safety.delta=0", "safety.delta"), ("safety.horizon=0", "safety.horizon")):
         assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",

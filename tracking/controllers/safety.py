@@ -86,7 +86,7 @@ class SafetyOptions:
     # staying clear), both in tracking.controllers.kernel_filter; docs/safety.md
     method: Literal["sampled", "kernel", "probability"] = "sampled"
     k: float = 3.0  # kernel: the disturbance box is ±k·σ plus the model's error bound
-    delta: float = 1e-3  # probability: the most probability of a collision kept to ...
+    delta: float = 1e-4  # probability: the most probability of a collision kept to ...
     horizon: int = 20  # ... over this many periods
 
     def __post_init__(self):
