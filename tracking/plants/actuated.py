@@ -21,7 +21,6 @@ The parameters are fitted by :mod:`tracking.plants.identify`.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -29,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from tracking.plants.prediction import PlantModel
-from tracking.problem.dynamics import _join, _lib, _split
+from tracking.problem.dynamics import _is_symbolic, _join, _lib, _split
 
 SUBSTEPS = 5  # RK4 steps per control period
 PARAM_NAMES = ("J_sigma", "J_delta", "tau_max", "k_v", "g_v", "g_w", "g_wv")
@@ -104,7 +103,9 @@ class ActuatedUnicycle(PlantModel):
         return out
 
     def step(self, x: Any, u: Any, u_prev: Any, dt: float) -> Any:
-        return self.path(x, u, u_prev, dt, 1)[-1]
+        if _is_symbolic(x, u, u_prev):
+            return self.path(x, u, u_prev, dt, 1)[-1]
+        return self.path_array(x, u, u_prev, dt, 1)[..., -1, :]  # numbers: the fast way
 
     def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
         """:meth:`path` on numbers through a CasADi function of it (built once per dt and
@@ -116,11 +117,17 @@ class ActuatedUnicycle(PlantModel):
         cols = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1]).T
                 for a in (x, u, up)]
         m = cols[0].shape[1]
-        out = np.asarray(_path_function(self, float(dt), int(n))(*cols))  # (3, m·n)
+        fns = self.__dict__.get("_path_functions")
+        if fns is None:  # built once per model, dt and n (not a field: params() skip it)
+            fns = {}
+            object.__setattr__(self, "_path_functions", fns)
+        fn = fns.get((dt, n))
+        if fn is None:
+            fn = fns[(dt, n)] = _path_function(self, float(dt), int(n))
+        out = np.asarray(fn(*cols))  # (3, m·n)
         return out.reshape(3, m, n).transpose(1, 2, 0).reshape(lead + (n, 3))
 
 
-@functools.lru_cache(maxsize=64)
 def _path_function(model: ActuatedUnicycle, dt: float, n: int):
     """``model.path`` as a CasADi function (x, u, u_prev) -> the n poses as columns of a
     3 × n matrix; called with m columns of inputs it returns m such blocks side by side."""
