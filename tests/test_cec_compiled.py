@@ -144,3 +144,30 @@ def test_bench_cec_runs_on_mujoco_with_noisy_seeds(tmp_path, capsys):
     assert 0 < noisy["median_ms"] <= noisy["p99_ms"]
     assert noisy["collisions"] == [0, 0]
     assert "noise on, seeds 0..1" in capsys.readouterr().out
+
+
+def test_two_processes_asking_at_once_compile_one_library(tmp_path):
+    """Two processes that build the same new problem at the same time (the bench's workers
+    do): one compiles, the other waits for it and loads the library it made."""
+    import os
+    import subprocess
+    import sys
+
+    if compiled.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    code = ("import logging, sys; logging.basicConfig(level=logging.INFO, stream=sys.stdout)\n"
+            "from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers\n"
+            "from tracking.plants.prediction import EulerModel\n"
+            "from tracking.problem.scenario import load_scenario\n"
+            "s = CecSolvers(CecProblem(load_scenario('circle'), CecOptions(horizon=2, "
+            "codegen='on', solver='ipopt'), EulerModel()))\n"
+            "print('COMPILED', s.compiled)\n")
+    env = {**os.environ, compiled.CACHE_ENV: str(tmp_path)}
+    env.pop(compiled.SWITCH_ENV, None)
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert all("COMPILED True" in o for o in outs), outs
+    assert sum("compiling CEC's NLP" in o for o in outs) == 1, outs
+    assert len(list(tmp_path.glob("*.so"))) == 1

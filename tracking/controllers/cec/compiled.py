@@ -27,6 +27,7 @@ whole process whatever ``cec.codegen`` says.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -105,10 +106,22 @@ def library_path(problem: CecProblem, plugin: str, hessian: str) -> Path | None:
 
 def compile_library(solver: ca.Function, target: Path) -> bool:
     """Write the C of ``solver``'s functions and compile it to ``target`` (atomically:
-    a temporary file renamed, so concurrent processes never load half a library);
-    False (and the one warning) when the compiler fails."""
-    compiler = find_compiler()
+    a temporary file renamed, so concurrent processes never load half a library; a
+    second process asking for it meanwhile waits, then finds it made); False (and the one
+    warning) when the compiler fails."""
     target.parent.mkdir(parents=True, exist_ok=True)
+    # one process compiles a library at a time; the others wait for it and load it (the
+    # bench's workers meet the same problem shapes at the same time)
+    with open(target.with_suffix(".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return target.exists() or _compile(solver, target)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _compile(solver: ca.Function, target: Path) -> bool:
+    compiler = find_compiler()
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         with _lock, contextlib.chdir(tmp):  # CasADi takes a bare file name only
             solver.generate_dependencies("cec_nlp.c")
