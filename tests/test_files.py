@@ -118,3 +118,19 @@ def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
         fh.write("new")
         raise RuntimeError("stop")
     assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["keep.txt"]
+
+
+def test_exclusive_lets_one_process_in_at_a_time(tmp_path):
+    """Two processes in ``exclusive`` on the same lock: their blocks do not overlap."""
+    import subprocess
+    import sys
+
+    code = ("import sys, time\nfrom tracking.core.files import exclusive\n"
+            "with exclusive(sys.argv[1]):\n    a = time.time(); time.sleep(0.6); b = time.time()\n"
+            "print(a, b)\n")
+    lock = tmp_path / "x.lock"
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(lock)], stdout=subprocess.PIPE,
+                              text=True) for _ in range(2)]
+    spans = sorted(tuple(map(float, p.communicate(timeout=60)[0].split())) for p in procs)
+    assert all(p.returncode == 0 for p in procs)
+    assert spans[1][0] >= spans[0][1] - 1e-3  # the second began after the first ended

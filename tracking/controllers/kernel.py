@@ -66,7 +66,7 @@ from tracking.controllers.kernel_grid import (
     setup,
 )
 from tracking.core.errors import UserError
-from tracking.core.files import atomic_output
+from tracking.core.files import atomic_output, exclusive
 from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
 
@@ -339,18 +339,22 @@ def cache_dir() -> Path:
 
 def cached(what: str, path: Path, key: str, load, compute, name: str, cache: bool = True):
     """A computed set by its cache file: ``load(path)`` when it holds ``key``, else
-    ``compute()``, saved there (when ``cache``). A damaged file is said and recomputed."""
+    ``compute()``, saved there (when ``cache``). One process computes a set at a time (a
+    lock beside the file): another asking meanwhile waits and loads it. A damaged file is
+    said and recomputed."""
+    if not cache:
+        return compute()
     log = logging.getLogger("tracking")
-    if cache and path.is_file():
-        try:
-            found = load(path)
-            if found.key == key:
-                return found
-        except UserError as exc:  # a damaged cache entry is ours: say so and recompute
-            log.warning(f"{what}: ignoring cached {path}: {exc}")
-    log.info(f"{what}: computing it for {name} (cached in {path})")
-    made = compute()
-    if cache:
+    with exclusive(path.with_suffix(".lock")):
+        if path.is_file():
+            try:
+                found = load(path)
+                if found.key == key:
+                    return found
+            except UserError as exc:  # a damaged cache entry is ours: say so and recompute
+                log.warning(f"{what}: ignoring cached {path}: {exc}")
+        log.info(f"{what}: computing it for {name} (cached in {path})")
+        made = compute()
         made.save(path)
     return made
 

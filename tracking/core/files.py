@@ -15,6 +15,7 @@ also an ``OSError``.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import math
@@ -237,3 +238,17 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
     with atomic_output(path) as fh:
         json.dump(data, fh, indent=2, allow_nan=False)
         fh.write("\n")
+
+
+@contextmanager
+def exclusive(lock_path: str | Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``lock_path`` (created if missing) for the block: one
+    process at a time makes a cached file, the others wait and then find it made."""
+    lock_path = Path(lock_path)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)

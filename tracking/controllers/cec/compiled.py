@@ -27,7 +27,6 @@ whole process whatever ``cec.codegen`` says.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import hashlib
 import json
 import logging
@@ -42,6 +41,7 @@ from pathlib import Path
 import casadi as ca
 
 from tracking.controllers.cec.problem import CecProblem
+from tracking.core.files import exclusive
 
 FLAGS = ("-O1", "-shared", "-fPIC")  # -O2 compiles slower for no measured gain; -O0 none
 COMPILER_ENV = "TRACKING_CC"
@@ -112,12 +112,8 @@ def compile_library(solver: ca.Function, target: Path) -> bool:
     target.parent.mkdir(parents=True, exist_ok=True)
     # one process compiles a library at a time; the others wait for it and load it (the
     # bench's workers meet the same problem shapes at the same time)
-    with open(target.with_suffix(".lock"), "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            return target.exists() or _compile(solver, target)
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    with exclusive(target.with_suffix(".lock")):
+        return target.exists() or _compile(solver, target)
 
 
 def _compile(solver: ca.Function, target: Path) -> bool:
