@@ -3,10 +3,11 @@ regression set, baseline, CEC and GPI, both plants, filter off and on, seeds 0-4
 tabulate its figures.
 
     python scripts/safety_table.py [--update-readme] [--keep DIR] [bench options ...]
-    python scripts/safety_table.py --from-json K.json M.json [--update-readme]
+    python scripts/safety_table.py --from-json K.json[:FILTERS] M.json [--update-readme]
 
 Options after the script's own go to `tracking bench safety` unchanged; `--from-json`
-tabulates results the bench already wrote (`--json`), one file per plant say, in order.
+tabulates results the bench already wrote (`--json`), one file per plant say, in order
+(`FILE:off,kernel` takes only those filters' rows of a file).
 
 A quick subset: `--controllers baseline,cec --sims kinematic --seeds 0-1 --set
 time.duration=20`.
@@ -67,7 +68,15 @@ def table(r: dict, extra: list[str]) -> str:
 def merged(paths: list[str]) -> tuple[dict, list[str]]:
     """Bench results read back and joined (their summaries in order), with the bench
     command each came from."""
-    parts = [json.loads(Path(p).read_text()) for p in paths]
+    parts = []
+    for arg in paths:  # FILE or FILE:FILTER,FILTER (only those filters' rows)
+        path, _, only = arg.partition(":")
+        r = json.loads(Path(path).read_text())
+        if only:
+            keep = only.split(",")
+            r = {**r, "filters": [f for f in r["filters"] if f in keep],
+                 "summary": [s for s in r["summary"] if s["filter"] in keep]}
+        parts.append(r)
     first = parts[0]
     for r in parts[1:]:
         if (r["scenarios"], r["seeds"], r["noise"]) != (first["scenarios"], first["seeds"],
@@ -76,7 +85,8 @@ def merged(paths: list[str]) -> tuple[dict, list[str]]:
                              "or noise")
     commands = [f"tracking bench safety --controllers {','.join(r['controllers'])} --sims "
                 f"{','.join(r['sims'])} --filter {','.join(map(str, r['filters']))} --seeds "
-                f"{r['seeds'][0]}-{r['seeds'][-1]}" for r in parts]
+                f"{r['seeds'][0]}-{r['seeds'][-1]}"
+                + "".join(f" --set {k}={v}" for k, v in r["fixed"]) for r in parts]
     return {**first, "summary": [s for r in parts for s in r["summary"]]}, commands
 
 
@@ -91,6 +101,7 @@ def main() -> None:
     if args.from_json:
         result, commands = merged(args.from_json)
         text = table(result, ["--from-json", *(Path(p).name for p in args.from_json)])
+        text = text.replace(", safety.delta=0.0001", "")  # the caption's, not every file's
         text += "\n\nThe results: " + "; ".join(f"`{c}`" for c in commands) + "."
     else:
         with tempfile.TemporaryDirectory() as tmp:
