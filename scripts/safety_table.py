@@ -55,8 +55,9 @@ def table(r: dict, extra: list[str]) -> str:
             _f(s["worst_clearance"], 3), _f(s["mean_tracking_error"], 1),
             _f(s["ratio_to_baseline"], 2), str(s["solver_failures"]), str(s["recoveries"]),
             str(s["interventions"]), _f(s["step_ms_median"], 3) + cost]) + " |")
-    what = (f"{len(r['scenarios'])} scenarios × seeds {r['seeds'][0]}–{r['seeds'][-1]}, "
-            f"noise {'on' if r['noise'] else 'off'}")
+    seeds = (f"seeds {r['seeds'][0]}–{r['seeds'][-1]}" if not r.get("mixed_seeds")
+             else "the seeds of each result below")
+    what = f"{len(r['scenarios'])} scenarios × {seeds}, noise {'on' if r['noise'] else 'off'}"
     if r["fixed"]:
         what += ", " + ", ".join(f"{k}={v}" for k, v in r["fixed"])
     args = " ".join(extra)
@@ -79,15 +80,15 @@ def merged(paths: list[str]) -> tuple[dict, list[str]]:
         parts.append(r)
     first = parts[0]
     for r in parts[1:]:
-        if (r["scenarios"], r["seeds"], r["noise"]) != (first["scenarios"], first["seeds"],
-                                                       first["noise"]):
-            raise SystemExit("--from-json: the results are of different scenarios, seeds "
-                             "or noise")
+        if (r["scenarios"], r["noise"]) != (first["scenarios"], first["noise"]):
+            raise SystemExit("--from-json: the results are of different scenarios or noise")
     commands = [f"tracking bench safety --controllers {','.join(r['controllers'])} --sims "
                 f"{','.join(r['sims'])} --filter {','.join(map(str, r['filters']))} --seeds "
                 f"{r['seeds'][0]}-{r['seeds'][-1]}"
                 + "".join(f" --set {k}={v}" for k, v in r["fixed"]) for r in parts]
-    return {**first, "summary": [s for r in parts for s in r["summary"]]}, commands
+    mixed = len({tuple(r["seeds"]) for r in parts}) > 1
+    return {**first, "mixed_seeds": mixed,
+            "summary": [s for r in parts for s in r["summary"]]}, commands
 
 
 def main() -> None:
