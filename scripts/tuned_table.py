@@ -38,7 +38,7 @@ def measure(scenarios: list[str], controllers: tuple[str, ...], sims: tuple[str,
     """(controller, sim) -> mean tracking_error, runs with a collision, runs, failed."""
     fixed = tuple((k, v) for k, v in fixed
                   if k.split(".")[0] not in ("cec", "gpi") or k.split(".")[0] in controllers)
-    bench = SafetyBench(tuple(scenarios), controllers, sims, seeds, (False,), True, fixed)
+    bench = SafetyBench(tuple(scenarios), controllers, sims, seeds, ("off",), True, fixed)
     bench.validate()
     rows = run_tasks(bench.tasks(), workers=workers)
     out = {}

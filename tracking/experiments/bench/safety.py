@@ -81,6 +81,8 @@ FILTERS = ("off", *SAFETY_FILTERS)
 
 def filter_settings(label: str) -> tuple[tuple[str, Any], ...]:
     """The ``--set`` items of one filter setting (they win over the bench's fixed ones)."""
+    if label not in FILTERS:
+        raise ValueError(f"a filter setting is one of {', '.join(FILTERS)}, got {label!r}")
     if label == "off":
         return (("safety.filter", False),)
     return (("safety.filter", True), ("safety.method", label))
