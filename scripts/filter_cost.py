@@ -1,0 +1,59 @@
+"""The safety filters' and GPI's step cost on MuJoCo with the identified model's numeric
+rollouts through its CasADi function (the code's way) against plain numpy (the way before),
+side by side in one process on one scenario, seed 0, twice each, interleaved.
+
+    python scripts/filter_cost.py [SCENARIO]
+
+Prints per case the median ms a step, the tracking_error and the collision steps: the
+trajectories are the same both ways, so only the time differs (docs/safety.md).
+"""
+import os
+import statistics
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+from tracking.controllers import make_controller
+from tracking.experiments.run import run
+from tracking.plants import make_simulator, plant_scenario
+from tracking.plants.actuated import ActuatedUnicycle
+from tracking.plants.prediction import PlantModel
+from tracking.problem.scenario import load_scenario
+
+FAST_STEP, FAST_PATH = ActuatedUnicycle.step, ActuatedUnicycle.path_array
+CASES = [("gpi", None), ("baseline", {"filter": True}),
+         ("baseline", {"filter": True, "method": "kernel"}),
+         ("baseline", {"filter": True, "method": "probability"}), ("baseline", None)]
+
+
+def numpy_step(self, x, u, u_prev, dt):
+    return self.path(x, u, u_prev, dt, 1)[-1]
+
+
+def use(fast: bool) -> None:
+    """The identified model's numeric rollouts through CasADi (fast) or numpy."""
+    ActuatedUnicycle.step = FAST_STEP if fast else numpy_step
+    ActuatedUnicycle.path_array = FAST_PATH if fast else PlantModel.path_array
+
+
+def main() -> None:
+    sc = plant_scenario("mujoco", load_scenario(sys.argv[1] if len(sys.argv) > 1
+                                                else "lissajous"))
+    res: dict = {}
+    for _ in range(2):
+        for fast in (False, True):
+            use(fast)
+            for ctrl, opts in CASES:
+                c = make_controller(ctrl, None, opts) if opts else make_controller(ctrl)
+                r = run(sc, make_simulator("mujoco", sc), c, seed=0)
+                key = (ctrl, opts.get("method", "sampled") if opts else "no filter",
+                       "casadi" if fast else "numpy")
+                res.setdefault(key, []).append((r.metrics["step_time_ms"]["median"],
+                                                r.metrics["tracking_error"],
+                                                r.metrics["collisions"]))
+    for (ctrl, filt, how), v in res.items():
+        print(f"{ctrl:8s} {filt:11s} {how:6s} median {statistics.median(x[0] for x in v):.3f}"
+              f" ms/step, tracking_error {v[0][1]:.2f}, collision steps {v[0][2]}")
+
+
+if __name__ == "__main__":
+    main()
