@@ -42,7 +42,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import math
 import os
 import time
 import zipfile
@@ -114,24 +113,10 @@ class Kernel(GridAxes):
         """The previous-command cell of each command (..., 2): the nearest node."""
         return prev_cell(self.prev, self.prev_shape, u_prev)
 
-    def cell_index(self, x: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The (unclipped) cell of each pose (..., 3): indices in x, y, θ (θ wrapped)."""
-        x = np.asarray(x, dtype=float)
-        i = np.rint((x[..., 0] - self.x[0]) / self.hx).astype(int)
-        j = np.rint((x[..., 1] - self.y[0]) / self.hy).astype(int)
-        t = np.rint((x[..., 2] + math.pi) / self.htheta).astype(int) % len(self.theta)
-        return i, j, t
-
     def contains(self, x: Any, u_prev: Any) -> np.ndarray:
         """True where the state (pose ``x`` (..., 3), previous command ``u_prev``) lies in a
         kernel cell."""
-        i, j, t = self.cell_index(x)
-        p = np.broadcast_to(self.prev_index(u_prev), i.shape)
-        nx, ny = len(self.x), len(self.y)
-        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        out = np.zeros(i.shape, dtype=bool)
-        out[inside] = self.viable[p[inside], t[inside], i[inside], j[inside]]
-        return out
+        return self.lookup(self.viable, x, self.prev_index(u_prev), False)
 
     def save(self, path: str | Path) -> None:
         path = Path(path)

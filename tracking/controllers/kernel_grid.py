@@ -54,6 +54,24 @@ class GridAxes:
     def htheta(self) -> float:
         return 2.0 * math.pi / len(self.theta)
 
+    def cell_index(self, x: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The (unclipped) cell of each pose (..., 3): indices in x, y, θ (θ wrapped)."""
+        x = np.asarray(x, dtype=float)
+        i = np.rint((x[..., 0] - self.x[0]) / self.hx).astype(int)
+        j = np.rint((x[..., 1] - self.y[0]) / self.hy).astype(int)
+        t = np.rint((x[..., 2] + math.pi) / self.htheta).astype(int) % len(self.theta)
+        return i, j, t
+
+    def lookup(self, table: np.ndarray, x: Any, p: Any, fill: Any) -> np.ndarray:
+        """``table[p, θ, x, y]`` (a (np, nθ, nx, ny) array on this grid) at the nearest node
+        of each pose ``x`` (..., 3), previous-command cells ``p``; ``fill`` off the grid."""
+        i, j, t = self.cell_index(x)
+        p = np.broadcast_to(np.asarray(p, dtype=int), i.shape)
+        inside = (i >= 0) & (i < len(self.x)) & (j >= 0) & (j < len(self.y))
+        out = np.full(i.shape, fill, dtype=np.result_type(table.dtype, np.asarray(fill)))
+        out[inside] = table[p[inside], t[inside], i[inside], j[inside]]
+        return out
+
 
 def read_set_file(path: Any, fmt: str, version: int) -> tuple[dict, tuple, tuple[int, int]]:
     """A set file's arrays, checked for its format and version, with its axes (x, y, θ,

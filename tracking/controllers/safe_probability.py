@@ -107,16 +107,7 @@ class SafeProbability(GridAxes):
     def value(self, y: np.ndarray, p: np.ndarray) -> np.ndarray:
         """W at poses ``y`` (..., 3) with previous-command cells ``p`` (...): the nearest
         node's (0 off the grid)."""
-        y = np.asarray(y, dtype=float)
-        i = np.rint((y[..., 0] - self.x[0]) / self.hx).astype(int)
-        j = np.rint((y[..., 1] - self.y[0]) / self.hy).astype(int)
-        t = np.rint((y[..., 2] + math.pi) / self.htheta).astype(int) % len(self.theta)
-        p = np.broadcast_to(np.asarray(p, dtype=int), i.shape)
-        nx, ny = len(self.x), len(self.y)
-        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        out = np.zeros(i.shape)
-        out[inside] = self.W[p[inside], t[inside], i[inside], j[inside]]
-        return out
+        return self.lookup(self.W, y, p, 0.0)
 
     def value_one(self, y: Any, p: int) -> float:
         """:meth:`value` for one pose (3,), in plain arithmetic (the filter's hot path)."""

@@ -129,8 +129,7 @@ def swept(model: PlantModel, x: Any, U: np.ndarray, u_prev: Any, dt: float,
     """Poses at n instants inside one period from ``x`` under each control of ``U``
     (broadcast over leading axes): shape (..., n, 3)."""
     U = np.asarray(U, dtype=float)
-    up = np.broadcast_to(np.asarray(u_prev, dtype=float), U.shape)
-    return model.path_array(x, U, up, dt, n)
+    return model.path_array(x, U, u_prev, dt, n)
 
 
 class ClearanceCheck:

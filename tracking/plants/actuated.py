@@ -27,7 +27,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tracking.plants.prediction import PlantModel
+from tracking.plants.prediction import PlantModel, path_inputs
 from tracking.problem.dynamics import _is_symbolic, _join, _lib, _split
 
 SUBSTEPS = 5  # RK4 steps per control period
@@ -110,12 +110,9 @@ class ActuatedUnicycle(PlantModel):
     def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
         """:meth:`path` on numbers through a CasADi function of it (built once per dt and
         n): some 40× faster than numpy for one pose, a few times for a hundred."""
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        up = u if u_prev is None else np.asarray(u_prev, dtype=float)
-        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], up.shape[:-1])
-        cols = [np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1]).T
-                for a in (x, u, up)]
+        inputs = path_inputs(x, u, u_prev)
+        lead = inputs[0].shape[:-1]
+        cols = [a.reshape(-1, a.shape[-1]).T for a in inputs]
         m = cols[0].shape[1]
         fns = self.__dict__.get("_path_functions")
         if fns is None:  # built once per model, dt and n (not a field: params() skip it)

@@ -56,10 +56,7 @@ class PlantModel(ABC):
         broadcast over their leading axes. A model whose step costs many numpy operations
         evaluates it through a CasADi function of :meth:`path` instead (the same
         equations, built once per dt and n)."""
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        up = u if u_prev is None else np.broadcast_to(np.asarray(u_prev, dtype=float), u.shape)
-        return np.stack(self.path(x, u, up, dt, n), axis=-2)
+        return np.stack(self.path(*path_inputs(x, u, u_prev), dt, n), axis=-2)
 
     def params(self) -> dict[str, Any]:
         """The model's parameters, for result files and fingerprints."""
@@ -151,3 +148,13 @@ class ArcModel(PlantModel):
 
 
 __all__ = ["ArcModel", "EulerModel", "PlantModel", "arc_displacement"]
+
+
+def path_inputs(x: Any, u: Any, u_prev: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A path's inputs as float arrays broadcast to their common leading axes: poses
+    (..., 3), commands and previous commands (..., 2); no previous command means ``u``."""
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    up = u if u_prev is None else np.asarray(u_prev, dtype=float)
+    lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], up.shape[:-1])
+    return tuple(np.broadcast_to(a, lead + a.shape[-1:]) for a in (x, u, up))  # type: ignore[return-value]
