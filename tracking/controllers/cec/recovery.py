@@ -112,8 +112,8 @@ class Recovery:
         radius = sc.robot.radius
         if sc.arena.clearance(state[:2], radius) < 0.0:
             return False  # already in contact: the plan's job is to get out
-        poses = self.model.path(state, u, u_prev, sc.dt, 2 if self.model.swept else 1)
-        return bool(min(sc.arena.clearance(np.asarray(q)[:2], radius) for q in poses) < 0.0)
+        poses = self.model.path_array(state, u, u_prev, sc.dt, 2 if self.model.swept else 1)
+        return bool(sc.arena.clearance(poses[:, :2], radius).min() < 0.0)
 
     def veto(self, result: Result, e0, ref, state, p, u_prev) -> tuple[Result, bool]:
         """``result``, or, when its first step runs into an obstacle or a wall, IPOPT's
