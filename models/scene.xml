@@ -43,7 +43,7 @@
 
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5"/>
-    <geom name="floor" class="arena" type="plane" size="5 5 0.05" material="grid"
+    <geom name="floor" class="arena" type="plane" size="5 5 1" material="grid"
       group="0"/>
     <camera name="top" pos="0 0 8" xyaxes="1 0 0 0 1 0" fovy="45"/>
     <camera name="overview" pos="0 -6.5 6" xyaxes="1 0 0 0 0.68 0.73" fovy="45"/>

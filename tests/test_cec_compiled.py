@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import shutil
 
 import numpy as np
 import pytest
@@ -116,6 +117,20 @@ def test_no_compiler_falls_back_to_interpreted_functions_and_says_so_once(
     u = ctrl.act(0, scenario.reference.sample(np.arange(1))[0])
     assert np.all(np.isfinite(u)) and not ctrl.info()["compiled"]
     assert ctrl.solving.rescues == 0 and ctrl.solver_failures == 0
+
+
+def test_native_code_only_where_the_compiler_says_what_it_means(tmp_path):
+    # a compiler that cannot report its target (here: one that fails every call) gets
+    # no CPU flags; gcc reports one, and what it resolves to names the library
+    fake = tmp_path / "cc-without-targets"
+    fake.write_text("#!/bin/sh\nexit 1\n")
+    fake.chmod(0o755)
+    assert compiled.cpu_target(str(fake)) == ((), "")
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc not on PATH: nothing to resolve -march=native with")
+    flags, cpu = compiled.cpu_target(gcc)
+    assert flags == (compiled.NATIVE,) and len(cpu) == 16
 
 
 def test_codegen_off_compiles_nothing(in_cache):

@@ -205,3 +205,55 @@ def test_follow_camera_keeps_the_text_cue_inside_the_frame():
     full = len(VideoRecorder.label_text(120.0, 0.5, 0.05))
     assert cols.min() > 2 and cols.max() < options.width - 3 and rows.min() > 2
     assert cols.max() - cols.min() > 4 * full  # the whole line, several pixels per letter
+
+
+def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Each point's distance to the polyline through ``line`` (brute force, every
+    segment)."""
+    a, b = line[:-1][None], line[1:][None]
+    ab = b - a
+    s = np.clip(np.sum((points[:, None] - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1),
+                                                                   1e-300), 0.0, 1.0)
+    return np.linalg.norm(points[:, None] - (a + s[..., None] * ab), axis=-1).min(axis=1)
+
+
+def test_polylines_are_drawn_through_few_points_within_the_tolerance():
+    from tracking.output.render import _LINE_TOL, _TRAIL_STEP, Trail, simplify
+
+    sc = load_scenario("lissajous")
+    t = np.linspace(0.0, 120.0, 3601)
+    ref = np.column_stack([sc.reference.at(t)[:, :2], np.zeros(len(t))])
+    line = simplify(ref, _LINE_TOL)
+    assert np.array_equal(line[0], ref[0]) and np.array_equal(line[-1], ref[-1])
+    assert _distance_to_polyline(ref, line).max() <= _LINE_TOL + 1e-12
+    assert len(line) < len(ref) / 5
+    # a trail off the reference, as a robot leaves it (a smooth wander of a few cm with a
+    # jump every control step): every sample within the tolerance of the drawn line
+    rng = np.random.default_rng(0)
+    jumps = np.repeat(rng.normal(0.0, 0.01, (len(t) // 15 + 1, 2)), 15, axis=0)[:len(t)]
+    wander = 0.05 * np.column_stack([np.sin(0.7 * t), np.cos(1.3 * t)])
+    poses = sc.reference.at(t) + np.column_stack([wander + np.cumsum(jumps, 0) * 0.1,
+                                                  np.zeros(len(t))])
+    trail = Trail()
+    for q in poses:
+        trail.add(q)
+    drawn = trail.points(poses[-1])
+    kept = [poses[0, :2]]
+    for q in poses[1:]:
+        if np.hypot(*(q[:2] - kept[-1])) > _TRAIL_STEP:
+            kept.append(q[:2])
+    d = _distance_to_polyline(np.array(kept), drawn[:, :2])
+    assert d.max() <= _LINE_TOL + 1e-12
+    assert np.array_equal(drawn[-1, :2], poses[-1, :2]) and len(drawn) < len(kept) / 2
+
+
+def test_a_periodic_reference_is_drawn_over_one_lap(tmp_path):
+    sc = load_scenario("lissajous")  # 120 s of a 50 s period
+    rec = VideoRecorder(tmp_path / "v.mp4", sc, VideoOptions())
+    try:
+        lap = sc.reference.at(np.linspace(0.0, sc.reference.period_s, 801))[:, :2]
+        drawn = rec._ref_path[:, :2]
+        assert _distance_to_polyline(lap, np.vstack([drawn, drawn[:1]])).max() < 4e-3
+        assert len(drawn) < 400
+    finally:
+        rec.close()

@@ -24,9 +24,8 @@ from tqdm import tqdm
 from tracking.output.compare import colours
 from tracking.output.render import (
     _BLUE,
-    _LINE_Z,
-    _TRAIL_STEP,
     _WHITE,
+    Trail,
     VideoOptions,
     VideoRecorder,
     _font_scale,
@@ -99,7 +98,7 @@ class CompareRecorder(VideoRecorder):
         self._adrs = [int(self.model.jnt_qposadr[self.model.joint(robot_joint(i)).id])
                       for i in range(len(labels))]
         self._z = float(self.model.qpos0[self._adrs[0] + 2])
-        self._trails: list[list[np.ndarray]] = [[] for _ in labels]
+        self._trails = [Trail() for _ in labels]
         # a legend line's height, from -1 (bottom) to 1 (top) of the frame, and the size
         # of a pixel 1 m in front of the camera, where the legend is drawn
         line_px = _LINE_PX[_font_scale(self.options.width)]
@@ -122,11 +121,9 @@ class CompareRecorder(VideoRecorder):
                       [ref[0], ref[1], 0.05], _REF_POINT)
         self._legend(scene, 0, f"t {t:.1f} s", None)
         for i, (pose, rgba) in enumerate(zip(poses, self.rgbas, strict=True)):
-            trail = self._trails[i]
-            if not trail or np.hypot(*(pose[:2] - trail[-1][:2])) > _TRAIL_STEP:
-                trail.append(np.array([pose[0], pose[1], _LINE_Z]))
+            self._trails[i].add(pose)
             if self.options.trail:
-                self.polyline(scene, np.array(trail + [[pose[0], pose[1], _LINE_Z]]), rgba, 3.0)
+                self.polyline(scene, self._trails[i].points(pose), rgba, 3.0)
             self.arrow(scene, pose, self._shaded[i])
             # names stacked by index, apart even where robots meet
             self.label(scene, [pose[0] + 0.1, pose[1] + 0.1 - 0.15 * i, 0.2], self.labels[i],

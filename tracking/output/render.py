@@ -80,6 +80,10 @@ _WHITE = np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32)
 _LINE_Z = 0.004  # lines drawn just above the floor [m]
 _MAX_SEGMENTS = 1000  # per polyline, to bound the scene size and the time per frame
 _TRAIL_STEP = 0.02  # [m] between two trail points
+# Polylines are drawn through the fewest points that keep every sample within this much
+# [m] of them (a pixel of the top view is ~1 cm): each segment is a geom, and 500 of them
+# doubled the time of a frame on a CPU (Mesa), measured.
+_LINE_TOL = 0.003
 
 
 def _font_scale(width: int) -> mujoco.mjtFontScale:
@@ -114,11 +118,16 @@ class VideoRecorder:
         self.renderer: Any = None
         self._writer: Any = None
         self._tmp: Path | None = None
-        self._trail: list[np.ndarray] = []
+        self._trail = Trail()
         self._plan: np.ndarray | None = None
-        ref = scenario.reference.at(np.linspace(0.0, scenario.steps * scenario.dt,
-                                                min(2 * scenario.steps + 1, _MAX_SEGMENTS)))
-        self._ref_path = np.column_stack([ref[:, :2], np.full(len(ref), _LINE_Z)])
+        # one lap of a periodic reference (the laps overlap), finely sampled, simplified
+        span = scenario.steps * scenario.dt
+        period = scenario.reference.period_s
+        span = min(span, period) if period else span
+        ref = scenario.reference.at(np.linspace(
+            0.0, span, min(int(16 * span / scenario.dt) + 1, 8 * _MAX_SEGMENTS)))
+        self._ref_path = simplify(np.column_stack([ref[:, :2], np.full(len(ref), _LINE_Z)]),
+                                  _LINE_TOL)
         opt = self.options
         vis = self.model.vis.global_
         vis.offwidth = max(int(vis.offwidth), opt.width)
@@ -153,8 +162,7 @@ class VideoRecorder:
         """Render ``data`` (its kinematics up to date) as the frame at time ``t`` [s],
         append it to the video and return it."""
         pose = self._pose(data)
-        if not self._trail or np.hypot(*(pose[:2] - self._trail[-1][:2])) > _TRAIL_STEP:
-            self._trail.append(np.array([pose[0], pose[1], _LINE_Z]))
+        self._trail.add(pose)
         ref = self.scenario.reference.at(np.array([t]))[0]
         error = float(np.hypot(pose[0] - ref[0], pose[1] - ref[1]))
         heading = float(abs(wrap_angle(pose[2] - ref[2])))
@@ -162,8 +170,7 @@ class VideoRecorder:
         scene = self.begin(data)
         if self.options.trail:
             self.polyline(scene, self._ref_path, _BLUE, 2.0)
-            self.polyline(scene, np.array(self._trail + [[pose[0], pose[1], _LINE_Z]]),
-                          _ORANGE, 3.0)
+            self.polyline(scene, self._trail.points(pose), _ORANGE, 3.0)
         if self._plan is not None and len(self._plan) > 1:
             plan = np.column_stack([self._plan[:, :2], np.full(len(self._plan), _LINE_Z)])
             self.polyline(scene, plan, _GREEN, 2.0)
@@ -306,6 +313,63 @@ class VideoRecorder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances of points ``p`` (n, k) to the segment from ``a`` to ``b`` (k,)."""
+    ab = b - a
+    den = float(ab @ ab)
+    s = np.zeros(len(p)) if den <= 0.0 else np.clip((p - a) @ ab / den, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
+
+
+def simplify(points: np.ndarray, tol: float) -> np.ndarray:
+    """The points (n, k) of a polyline that keep every point within ``tol`` of the
+    polyline through them, ends included (Douglas-Peucker)."""
+    keep = np.zeros(len(points), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(points) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        d = _segment_distance(points[i + 1:j], points[i], points[j])
+        k = int(np.argmax(d))
+        if d[k] > tol:
+            m = i + 1 + k
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    return points[keep]
+
+
+class Trail:
+    """A robot's trail on the floor, kept as a polyline as it grows: a point every
+    ``_TRAIL_STEP`` of motion, a vertex kept only where the chord to the newest point
+    would pass farther than ``_LINE_TOL`` from a point since the last vertex."""
+
+    def __init__(self):
+        self._vertices: list[np.ndarray] = []
+        self._pending: list[np.ndarray] = []  # the points since the last vertex
+
+    def add(self, pose: np.ndarray) -> None:
+        q = np.array([pose[0], pose[1], _LINE_Z])
+        last = self._pending[-1] if self._pending else (
+            self._vertices[-1] if self._vertices else None)
+        if last is None:
+            self._vertices.append(q)
+            return
+        if np.hypot(*(q[:2] - last[:2])) <= _TRAIL_STEP:
+            return
+        if self._pending and (len(self._pending) >= _MAX_SEGMENTS or _segment_distance(
+                np.array(self._pending), self._vertices[-1], q).max() > _LINE_TOL):
+            self._vertices.append(self._pending[-1])
+            self._pending = []
+        self._pending.append(q)
+
+    def points(self, pose: np.ndarray) -> np.ndarray:
+        """The polyline's points (n, 3), ending at the robot's ``pose``."""
+        tail = self._pending[-1:] + [np.array([pose[0], pose[1], _LINE_Z])]
+        return np.array(self._vertices + tail)
 
 
 def between(a: np.ndarray, b: np.ndarray, s: float) -> np.ndarray:

@@ -39,6 +39,10 @@ WHEEL_JOINTS = ("left_wheel", "right_wheel")
 WHEEL_COLLIDERS = ("left_wheel_collision", "right_wheel_collision")
 MOTORS = ("left_motor", "right_motor")
 FLOOR_GEOM = "floor"
+# The floor plane is drawn as squares this size [m] (its third size: rendering only, no
+# physics). At 0.05 m an offscreen frame took 15 ms on a CPU (Mesa), at 1 m 7 ms, with
+# the same pixels under the scene's directional lights (measured; the video's main cost).
+FLOOR_QUAD = 1.0
 TOP_CAMERA = "top"
 OVERVIEW_CAMERA = "overview"
 FOLLOW_CAMERA = "follow"
@@ -100,7 +104,7 @@ def build_spec(scenario: Scenario, scene_xml: str | Path = SCENE_XML) -> mujoco.
 
     floor = spec.geom(FLOOR_GEOM)
     floor.pos = [cx, cy, 0.0]
-    floor.size = [hx + 1.0, hy + 1.0, 0.05]
+    floor.size = [hx + 1.0, hy + 1.0, FLOOR_QUAD]
 
     # Top camera: looking straight down, the bounds (plus a margin) fill a 4:3 frame.
     top = spec.camera(TOP_CAMERA)

@@ -3,7 +3,8 @@
 A solver built on the symbolic NLP evaluates its functions (the constraints, their
 Jacobian, the Hessian of the Lagrangian) in CasADi's virtual machine. Here CasADi writes
 those functions as C (``generate_dependencies``), a C compiler builds a shared library
-(``FLAGS``), and the solver is built on the library instead (``nlpsol(name, plugin,
+(``FLAGS``, and ``NATIVE`` for this CPU where the compiler reports what that means:
+:func:`cpu_target`), and the solver is built on the library instead (``nlpsol(name, plugin,
 "nlp.so", options)``): the same operations in the same order, so the same iterates (equal
 to the last bit on recorded MuJoCo states, measured), at about 1.5× the speed of the
 identified model's IPOPT solve (the Hessian of its RK4 steps dominates).
@@ -14,9 +15,10 @@ expression (its serialized cost and constraints, which hold the options that sha
 problem, the number of obstacle slots and the model's parameters; the scenario's own
 numbers, dt, costs, walls and pads, are parameters of the NLP, so scenarios of one shape
 share a library: the 61 committed scenarios need 6 on MuJoCo), the solver plugin and
-Hessian that decide which derivative functions are generated, the compiler, its flags and
-the CasADi version. A fresh process with the same problem loads the file and compiles
-nothing; any change to the model or the problem's shape is a new key, so a new file.
+Hessian that decide which derivative functions are generated, the compiler, its flags,
+the CPU target they resolve to and the CasADi version. A fresh process with the same
+problem loads the file and compiles nothing; any change to the model or the problem's
+shape is a new key, so a new file.
 
 The compiler is ``$TRACKING_CC`` if set, else ``gcc``, else ``cc``. When none is found
 (or it fails), CEC uses the interpreted functions and says so once per process, on the
@@ -27,6 +29,7 @@ whole process whatever ``cec.codegen`` says.
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import logging
@@ -44,6 +47,12 @@ from tracking.controllers.cec.problem import CecProblem
 from tracking.core.files import exclusive
 
 FLAGS = ("-O1", "-shared", "-fPIC")  # -O2 compiles slower for no measured gain; -O0 none
+# Code for this machine's CPU where the compiler can say what that is (gcc's
+# "-Q --help=target"): the MuJoCo NLP's solve 10 % faster at the same compile time
+# (measured: -O1 -march=native 0.90x -O1's median, -O3 0.94x at 4x the compile). What it
+# resolves to is in the cache key, so a shared cache never hands one CPU's library to
+# another.
+NATIVE = "-march=native"
 COMPILER_ENV = "TRACKING_CC"
 CACHE_ENV = "TRACKING_CEC_CACHE"
 SWITCH_ENV = "TRACKING_CEC_CODEGEN"  # "off": no compiling in this process
@@ -74,6 +83,22 @@ def find_compiler() -> str | None:
     return None
 
 
+@functools.cache
+def cpu_target(compiler: str) -> tuple[tuple[str, ...], str]:
+    """The CPU flags for ``compiler`` (``NATIVE``, or none when the compiler cannot
+    report what it means) and what they resolve to: every target option and its value."""
+    try:
+        proc = subprocess.run([compiler, NATIVE, "-Q", "--help=target"], capture_output=True,
+                              text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return (), ""
+    if proc.returncode != 0 or "-march=" not in proc.stdout:
+        return (), ""
+    lines = [" ".join(line.split()) for line in proc.stdout.splitlines()
+             if line.strip().startswith("-m")]
+    return (NATIVE,), hashlib.sha256("\n".join(lines).encode()).hexdigest()[:16]
+
+
 def enabled(codegen: str, plugin: str) -> bool:
     """Whether ``cec.codegen`` asks for the solver ``plugin`` compiled in this process:
     ``on`` every plugin, ``auto`` only FATROP (where compiling pays, see CecOptions)."""
@@ -85,9 +110,11 @@ def enabled(codegen: str, plugin: str) -> bool:
 def cache_key(problem: CecProblem, plugin: str, hessian: str, compiler: str) -> str:
     """The hash that names one library (see the module docstring)."""
     nlp = ca.Function("cec_nlp", [problem.w, problem.p], [problem.f, problem.g])
+    flags, cpu = cpu_target(compiler)
     text = json.dumps({"nlp": hashlib.sha256(nlp.serialize().encode()).hexdigest(),
                        "plugin": plugin, "hessian": hessian, "compiler": compiler,
-                       "flags": FLAGS, "casadi": ca.__version__}, sort_keys=True)
+                       "flags": FLAGS + flags, "cpu": cpu, "casadi": ca.__version__},
+                      sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -124,8 +151,9 @@ def _compile(solver: ca.Function, target: Path) -> bool:
         out = Path(tmp) / target.name
         start = time.perf_counter()
         _log.info("compiling CEC's NLP to %s (once per problem) ...", target)
-        proc = subprocess.run([compiler, *FLAGS, str(Path(tmp) / "cec_nlp.c"), "-o",
-                               str(out)], capture_output=True, text=True)
+        proc = subprocess.run([compiler, *FLAGS, *cpu_target(compiler)[0],
+                               str(Path(tmp) / "cec_nlp.c"), "-o", str(out)],
+                              capture_output=True, text=True)
         if proc.returncode != 0:
             lines = (proc.stderr or proc.stdout).strip().splitlines()
             warn_once(f"the C compiler {compiler} failed: {lines[-1] if lines else '?'}")
@@ -143,6 +171,6 @@ def warn_once(reason: str) -> None:
     _warned.add(reason)
 
 
-__all__ = ["CACHE_ENV", "COMPILED_BY_DEFAULT", "COMPILER_ENV", "FLAGS", "SWITCH_ENV",
+__all__ = ["CACHE_ENV", "COMPILED_BY_DEFAULT", "COMPILER_ENV", "FLAGS", "NATIVE", "SWITCH_ENV",
            "cache_dir", "cache_key", "compile_library", "enabled", "find_compiler",
-           "library_path", "warn_once"]
+           "cpu_target", "library_path", "warn_once"]

@@ -86,17 +86,21 @@ def hat_gauss_band(
     sig = max(float(sigma), _SIGMA_FLOOR)
     lo = np.searchsorted(nodes, mu - noise_band * sig, side="right") - 1
     start = np.clip(lo, 0, n - band).astype(np.int64)
-    idx = start[..., None] + np.arange(band)  # (..., band)
-    z = nodes[idx]
+    # Node i's hat rises on [z_{i-1}, z_i] and falls on [z_i, z_{i+1}]: the band's b
+    # nodes need the normal CDF and PDF at b + 2 nodes, each taken once. An end node's
+    # missing neighbour is itself: an interval of zero width, zero mass, weight 0.
+    ext = nodes[np.clip(start[..., None] + np.arange(-1, band + 1), 0, n - 1)]  # (..., b+2)
     m = mu[..., None]
-    w = np.zeros(idx.shape)
-    # left ramp of node i on [z_{i-1}, z_i] (none for the first node)
-    has_left = idx > 0
-    zl = nodes[np.maximum(idx - 1, 0)]
-    w += np.where(has_left, _ramp(zl, z, m, sig, rising=True), 0.0)
-    has_right = idx < n - 1
-    zr = nodes[np.minimum(idx + 1, n - 1)]
-    w += np.where(has_right, _ramp(z, zr, m, sig, rising=False), 0.0)
+    a = (ext - m) / sig
+    cdf, pdf = ndtr(a), _pdf(a)
+    p = cdf[..., 1:] - cdf[..., :-1]  # E[1; X in interval j] for the b + 1 intervals
+    d = sig * (pdf[..., :-1] - pdf[..., 1:])  # E[X - μ; X in interval j]
+    lo, hi = ext[..., :-1], ext[..., 1:]
+    width = hi - lo
+    width[width <= 0.0] = 1.0
+    rise = np.maximum((m - lo) * p + d, 0.0) / width  # E[(X - lo)/(hi - lo); in j]
+    fall = np.maximum((hi - m) * p - d, 0.0) / width  # E[(hi - X)/(hi - lo); in j]
+    w = rise[..., :-1] + fall[..., 1:]
     out = ndtr((nodes[0] - mu) / sig) + ndtr((mu - nodes[-1]) / sig)
     out = np.clip(out, 0.0, 1.0)
     total = w.sum(-1)
@@ -105,16 +109,6 @@ def hat_gauss_band(
     w *= scale[..., None]
     out = np.where(total > 1e-300, out, 1.0)
     return start, w, out
-
-
-def _ramp(a, b, mu, sig, rising: bool):
-    """E[(X-a)/(b-a); a<X<b] (rising) or E[(b-X)/(b-a); a<X<b], X ~ N(μ, σ²)."""
-    width = np.where(b > a, b - a, 1.0)
-    al, be = (a - mu) / sig, (b - mu) / sig
-    p = ndtr(be) - ndtr(al)
-    d = sig * (_pdf(al) - _pdf(be))
-    val = (mu - a) * p + d if rising else (b - mu) * p - d
-    return np.where(b > a, np.maximum(val, 0.0) / width, 0.0)
 
 
 def hat_gauss_periodic(
