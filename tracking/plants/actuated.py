@@ -27,6 +27,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from tracking.core.codegen import compiled_batch
 from tracking.plants.prediction import PlantModel, path_inputs
 from tracking.problem.dynamics import _is_symbolic, _join, _lib, _split
 
@@ -108,12 +109,12 @@ class ActuatedUnicycle(PlantModel):
         return self.path_array(x, u, u_prev, dt, 1)[..., -1, :]  # numbers: the fast way
 
     def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
-        """:meth:`path` on numbers through a CasADi function of it (built once per dt and
-        n): some 40× faster than numpy for one pose, a few times for a hundred."""
+        """:meth:`path` on numbers through a function of it built once per dt and n:
+        compiled C looping over the poses where a C compiler is found (~0.3 µs a pose),
+        else a CasADi function (some 40× faster than numpy for one pose, a few times for a
+        hundred); the same bits every way."""
         inputs = path_inputs(x, u, u_prev)
         lead = inputs[0].shape[:-1]
-        cols = [a.reshape(-1, a.shape[-1]).T for a in inputs]
-        m = cols[0].shape[1]
         fns = self.__dict__.get("_path_functions")
         if fns is None:  # built once per model, dt and n (not a field: params() skip it)
             fns = {}
@@ -121,15 +122,27 @@ class ActuatedUnicycle(PlantModel):
         fn = fns.get((dt, n))
         if fn is None:
             fn = fns[(dt, n)] = _path_function(self, float(dt), int(n))
-        out = np.asarray(fn(*cols))  # (3, m·n)
-        return out.reshape(3, m, n).transpose(1, 2, 0).reshape(lead + (n, 3))
+        return fn(*(a.reshape(-1, a.shape[-1]) for a in inputs)).reshape(lead + (n, 3))
 
 
 def _path_function(model: ActuatedUnicycle, dt: float, n: int):
-    """``model.path`` as a CasADi function (x, u, u_prev) -> the n poses as columns of a
-    3 × n matrix; called with m columns of inputs it returns m such blocks side by side."""
+    """``model.path`` on rows: (x (m, 3), u (m, 2), u_prev (m, 2)) -> the poses (m, 3n),
+    pose after pose. Compiled with the loop in C where a C compiler is found
+    (:func:`tracking.core.codegen.compiled_batch`), else CasADi's function called with
+    the rows as columns."""
     x, u, up = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("u_prev", 2)
-    return ca.Function("path", [x, u, up], [ca.horzcat(*model.path(x, u, up, dt, n))])
+    fn = ca.Function("identified_path", [x, u, up],
+                     [ca.horzcat(*model.path(x, u, up, dt, n))])
+    batch = compiled_batch(fn, "paths")
+    if batch is not None:
+        return batch
+
+    def interpreted(*rows: np.ndarray) -> np.ndarray:
+        out = np.asarray(fn(*(r.T for r in rows)))  # (3, m·n): m blocks of 3 × n
+        m = rows[0].shape[0]
+        return out.reshape(3, m, n).transpose(1, 2, 0).reshape(m, 3 * n)
+
+    return interpreted
 
 
 def _axpy(x: list, a: float, y) -> list:

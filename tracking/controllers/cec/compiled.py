@@ -3,8 +3,8 @@
 A solver built on the symbolic NLP evaluates its functions (the constraints, their
 Jacobian, the Hessian of the Lagrangian) in CasADi's virtual machine. Here CasADi writes
 those functions as C (``generate_dependencies``), a C compiler builds a shared library
-(``FLAGS``, and ``NATIVE`` for this CPU where the compiler reports what that means:
-:func:`cpu_target`), and the solver is built on the library instead (``nlpsol(name, plugin,
+(:mod:`tracking.core.codegen`: ``FLAGS``, and ``NATIVE`` for this CPU where the compiler
+reports what that means), and the solver is built on the library instead (``nlpsol(name, plugin,
 "nlp.so", options)``): the same operations in the same order, so the same iterates (equal
 to the last bit on recorded MuJoCo states, measured), at about 1.5× the speed of the
 identified model's IPOPT solve (the Hessian of its RK4 steps dominates).
@@ -28,81 +28,47 @@ whole process whatever ``cec.codegen`` says.
 
 from __future__ import annotations
 
-import contextlib
-import functools
 import hashlib
 import json
 import logging
 import os
-import shutil
-import subprocess
-import tempfile
-import threading
-import time
 from pathlib import Path
 
 import casadi as ca
 
 from tracking.controllers.cec.problem import CecProblem
-from tracking.core.files import exclusive
+from tracking.core.codegen import (
+    COMPILER_ENV,
+    DEFAULT_COMPILERS,
+    FLAGS,
+    NATIVE,
+    SWITCH_ENV,
+    cache_root,
+    compile_c,
+    cpu_target,
+    find_compiler,
+    key_fields,
+    switched_off,
+)
 
-FLAGS = ("-O1", "-shared", "-fPIC")  # -O2 compiles slower for no measured gain; -O0 none
-# Code for this machine's CPU where the compiler can say what that is (gcc's
-# "-Q --help=target"): the MuJoCo NLP's solve 10 % faster at the same compile time
-# (measured: -O1 -march=native 0.90x -O1's median, -O3 0.94x at 4x the compile). What it
-# resolves to is in the cache key, so a shared cache never hands one CPU's library to
-# another.
-NATIVE = "-march=native"
-COMPILER_ENV = "TRACKING_CC"
 CACHE_ENV = "TRACKING_CEC_CACHE"
-SWITCH_ENV = "TRACKING_CEC_CODEGEN"  # "off": no compiling in this process
-DEFAULT_COMPILERS = ("gcc", "cc")
 COMPILED_BY_DEFAULT = ("fatrop",)  # the plugins codegen=auto compiles
 
 _log = logging.getLogger("tracking")
 _warned: set[str] = set()  # the fallback's reasons already logged in this process
-_lock = threading.Lock()  # generate_dependencies writes into the working directory
 
 
 def cache_dir() -> Path:
     """Where compiled libraries are kept (see the module docstring)."""
     if os.environ.get(CACHE_ENV):
         return Path(os.environ[CACHE_ENV])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache")
-    return Path(base) / "tracking" / "cec"
-
-
-def find_compiler() -> str | None:
-    """The C compiler's path: ``$TRACKING_CC`` (a name or a path; None if it is not
-    found), else the first of ``DEFAULT_COMPILERS`` on the PATH."""
-    named = os.environ.get(COMPILER_ENV)
-    for name in (named,) if named else DEFAULT_COMPILERS:
-        path = shutil.which(name)
-        if path:
-            return path
-    return None
-
-
-@functools.cache
-def cpu_target(compiler: str) -> tuple[tuple[str, ...], str]:
-    """The CPU flags for ``compiler`` (``NATIVE``, or none when the compiler cannot
-    report what it means) and what they resolve to: every target option and its value."""
-    try:
-        proc = subprocess.run([compiler, NATIVE, "-Q", "--help=target"], capture_output=True,
-                              text=True, timeout=60)
-    except (OSError, subprocess.SubprocessError):
-        return (), ""
-    if proc.returncode != 0 or "-march=" not in proc.stdout:
-        return (), ""
-    lines = [" ".join(line.split()) for line in proc.stdout.splitlines()
-             if line.strip().startswith("-m")]
-    return (NATIVE,), hashlib.sha256("\n".join(lines).encode()).hexdigest()[:16]
+    return cache_root() / "cec"
 
 
 def enabled(codegen: str, plugin: str) -> bool:
     """Whether ``cec.codegen`` asks for the solver ``plugin`` compiled in this process:
     ``on`` every plugin, ``auto`` only FATROP (where compiling pays, see CecOptions)."""
-    if os.environ.get(SWITCH_ENV, "").lower() == "off":
+    if switched_off():
         return False
     return codegen == "on" or (codegen == "auto" and plugin in COMPILED_BY_DEFAULT)
 
@@ -110,10 +76,8 @@ def enabled(codegen: str, plugin: str) -> bool:
 def cache_key(problem: CecProblem, plugin: str, hessian: str, compiler: str) -> str:
     """The hash that names one library (see the module docstring)."""
     nlp = ca.Function("cec_nlp", [problem.w, problem.p], [problem.f, problem.g])
-    flags, cpu = cpu_target(compiler)
     text = json.dumps({"nlp": hashlib.sha256(nlp.serialize().encode()).hexdigest(),
-                       "plugin": plugin, "hessian": hessian, "compiler": compiler,
-                       "flags": FLAGS + flags, "cpu": cpu, "casadi": ca.__version__},
+                       "plugin": plugin, "hessian": hessian, **key_fields(compiler)},
                       sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -134,32 +98,14 @@ def library_path(problem: CecProblem, plugin: str, hessian: str) -> Path | None:
 def compile_library(solver: ca.Function, target: Path) -> bool:
     """Write the C of ``solver``'s functions and compile it to ``target`` (atomically:
     a temporary file renamed, so concurrent processes never load half a library; a
-    second process asking for it meanwhile waits, then finds it made); False (and the one
-    warning) when the compiler fails."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # one process compiles a library at a time; the others wait for it and load it (the
-    # bench's workers meet the same problem shapes at the same time)
-    with exclusive(target.with_suffix(".lock")):
-        return target.exists() or _compile(solver, target)
-
-
-def _compile(solver: ca.Function, target: Path) -> bool:
+    second process asking for it meanwhile waits, then finds it made: the bench's
+    workers meet the same problem shapes at the same time); False (and the one warning)
+    when the compiler fails."""
     compiler = find_compiler()
-    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-        with _lock, contextlib.chdir(tmp):  # CasADi takes a bare file name only
-            solver.generate_dependencies("cec_nlp.c")
-        out = Path(tmp) / target.name
-        start = time.perf_counter()
-        _log.info("compiling CEC's NLP to %s (once per problem) ...", target)
-        proc = subprocess.run([compiler, *FLAGS, *cpu_target(compiler)[0],
-                               str(Path(tmp) / "cec_nlp.c"), "-o", str(out)],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            lines = (proc.stderr or proc.stdout).strip().splitlines()
-            warn_once(f"the C compiler {compiler} failed: {lines[-1] if lines else '?'}")
-            return False
-        os.replace(out, target)
-        _log.info("compiled in %.1f s", time.perf_counter() - start)
+    failed = compile_c(solver.generate_dependencies, target, compiler, "CEC's NLP")
+    if failed is not None:
+        warn_once(f"the C compiler {compiler} failed: {failed}")
+        return False
     return True
 
 
@@ -172,5 +118,5 @@ def warn_once(reason: str) -> None:
 
 
 __all__ = ["CACHE_ENV", "COMPILED_BY_DEFAULT", "COMPILER_ENV", "FLAGS", "NATIVE", "SWITCH_ENV",
-           "cache_dir", "cache_key", "compile_library", "enabled", "find_compiler",
-           "cpu_target", "library_path", "warn_once"]
+           "cache_dir", "cache_key", "compile_library", "cpu_target", "enabled",
+           "find_compiler", "library_path", "warn_once"]

@@ -1,0 +1,229 @@
+"""Compiling CasADi's generated C: the compiler, its flags, the on-disk cache, and small
+numeric functions loaded back compiled.
+
+CasADi evaluates a symbolic function in its virtual machine, one instruction at a time.
+The same function written as C (``generate``) and compiled runs the same operations in the
+same order far faster: the identified model's swept path for a batch of poses is a few
+times cheaper compiled, with the loop over poses in C (:func:`compiled_batch`). CEC's NLP libraries
+(:mod:`tracking.controllers.cec.compiled`) are built with the same compiler, flags and
+cache.
+
+* The compiler is ``$TRACKING_CC`` if set, else ``gcc``, else ``cc``; none found (or a
+  failed compile) means the interpreted function, never an error.
+* ``FLAGS``, plus ``NATIVE`` (code for this CPU) where the compiler reports what that
+  resolves to (:func:`cpu_target`); the resolved target is in every cache key, so a cache
+  shared by several machines never hands one CPU's library to another.
+* The cache is ``$XDG_CACHE_HOME/tracking/`` (``~/.cache/tracking/``); a library is
+  written to a temporary file and renamed, one process compiling it while the others
+  wait for it (:func:`tracking.core.files.exclusive`).
+* ``TRACKING_CEC_CODEGEN=off`` turns compiling off for the whole process (every compiled
+  function, CEC's included).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+import hashlib
+import json
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from tracking.core.files import exclusive
+
+FLAGS = ("-O1", "-shared", "-fPIC")  # -O2 compiles slower for no measured gain; -O0 none
+# Code for this machine's CPU where the compiler can say what that is (gcc's
+# "-Q --help=target"): the MuJoCo NLP's solve 10 % faster at the same compile time
+# (measured: -O1 -march=native 0.90x -O1's median, -O3 0.94x at 4x the compile).
+NATIVE = "-march=native"
+COMPILER_ENV = "TRACKING_CC"
+SWITCH_ENV = "TRACKING_CEC_CODEGEN"  # "off": no compiling in this process
+DEFAULT_COMPILERS = ("gcc", "cc")
+# Small functions keep the virtual machine's arithmetic to the bit: no fused multiply-add.
+EXACT = ("-ffp-contract=off",)
+
+_log = logging.getLogger("tracking")
+_lock = threading.Lock()  # generate_dependencies writes into the working directory
+
+
+def cache_root() -> Path:
+    """``$XDG_CACHE_HOME/tracking`` (``~/.cache/tracking``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache")
+    return Path(base) / "tracking"
+
+
+def switched_off() -> bool:
+    """Whether ``TRACKING_CEC_CODEGEN=off`` turns compiling off in this process."""
+    return os.environ.get(SWITCH_ENV, "").lower() == "off"
+
+
+def find_compiler() -> str | None:
+    """The C compiler's path: ``$TRACKING_CC`` (a name or a path; None if it is not
+    found), else the first of ``DEFAULT_COMPILERS`` on the PATH."""
+    named = os.environ.get(COMPILER_ENV)
+    for name in (named,) if named else DEFAULT_COMPILERS:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+@functools.cache
+def cpu_target(compiler: str) -> tuple[tuple[str, ...], str]:
+    """The CPU flags for ``compiler`` (``NATIVE``, or none when the compiler cannot
+    report what it means) and what they resolve to: a hash of every target option and its
+    value."""
+    try:
+        proc = subprocess.run([compiler, NATIVE, "-Q", "--help=target"], capture_output=True,
+                              text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return (), ""
+    if proc.returncode != 0 or "-march=" not in proc.stdout:
+        return (), ""
+    lines = [" ".join(line.split()) for line in proc.stdout.splitlines()
+             if line.strip().startswith("-m")]
+    return (NATIVE,), hashlib.sha256("\n".join(lines).encode()).hexdigest()[:16]
+
+
+def key_fields(compiler: str, extra_flags: tuple[str, ...] = ()) -> dict:
+    """What every library's key holds besides its function: the compiler, the flags, the
+    CPU target they resolve to and the CasADi version."""
+    flags, cpu = cpu_target(compiler)
+    return {"compiler": compiler, "flags": list(FLAGS + extra_flags + flags), "cpu": cpu,
+            "casadi": ca.__version__}
+
+
+def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: str,
+              extra_flags: tuple[str, ...] = ()) -> str | None:
+    """Compile the C that ``write(file_name)`` writes into the working directory (of
+    ``what``, for the log) to the shared library ``target``, atomically (a temporary
+    file renamed; a second process asking for it meanwhile waits, then finds it made).
+    None on success, else the compiler's last line of complaint."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with exclusive(target.with_suffix(".lock")):
+        if target.exists():
+            return None
+        with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+            with _lock, contextlib.chdir(tmp):  # CasADi takes a bare file name only
+                write("gen.c")
+            out = Path(tmp) / target.name
+            start = time.perf_counter()
+            _log.info("compiling %s to %s (once per cache) ...", what, target)
+            proc = subprocess.run([compiler, *FLAGS, *extra_flags, *cpu_target(compiler)[0],
+                                   str(Path(tmp) / "gen.c"), "-o", str(out)],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                lines = (proc.stderr or proc.stdout).strip().splitlines()
+                return lines[-1] if lines else "?"
+            os.replace(out, target)
+            _log.info("compiled in %.1f s", time.perf_counter() - start)
+    return None
+
+
+_BATCH_C = """
+/* {name} on m rows of its inputs: row i of input j at ins[j] + i * size_j, row i of the
+   output at out + i * {n_out} (tracking.core.codegen.Batch) */
+void {name}_batch(const casadi_real** ins, casadi_real* out, casadi_int m) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  casadi_int iw[{sz_iw}];
+  casadi_real w[{sz_w}];
+  casadi_int i;
+  for (i = 0; i < m; ++i) {{
+{set_args}
+    res[0] = out + {n_out} * i;
+    {name}(arg, res, iw, w, 0);
+  }}
+}}
+"""
+
+
+class Batch:
+    """A compiled function of dense inputs and one dense output, evaluated on the rows of
+    its inputs in one C loop: ``batch(a_1, ..., a_k)`` with a_j of shape (m, size_j)
+    returns (m, output size), the output's entries in column-major order (CasADi's)."""
+
+    def __init__(self, path: Path, fn: ca.Function):
+        self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+        self.n_out = fn.size1_out(0) * fn.size2_out(0)
+        self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
+        self._fn = getattr(self._lib, f"{fn.name()}_batch")
+        self._fn.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p,
+                             ctypes.c_longlong]
+        self._fn.restype = None
+
+    def __call__(self, *arrays) -> np.ndarray:
+        ins = [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]
+        m = len(ins[0])
+        if len(ins) != len(self.sizes) or any(
+                a.shape != (m, size) for a, size in zip(ins, self.sizes, strict=True)):
+            raise ValueError(f"expected rows of sizes {self.sizes}, got "
+                             f"{[a.shape for a in ins]}")
+        out = np.empty((m, self.n_out))
+        ptrs = (ctypes.c_void_p * len(ins))(*[a.ctypes.data for a in ins])
+        self._fn(ptrs, out.ctypes.data, m)
+        return out
+
+
+def _write_batch(fn: ca.Function, name: str) -> None:
+    """The C of ``fn`` and of its row loop (``_BATCH_C``) into the file ``name``."""
+    fn.generate(name, {"with_header": False})
+    sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+    set_args = "\n".join(f"    arg[{j}] = ins[{j}] + {n} * i;" for j, n in enumerate(sizes))
+    with open(name, "a") as fh:
+        fh.write(_BATCH_C.format(
+            name=fn.name(), n_out=fn.size1_out(0) * fn.size2_out(0), set_args=set_args,
+            sz_arg=max(fn.sz_arg(), 1), sz_res=max(fn.sz_res(), 1),
+            sz_iw=max(fn.sz_iw(), 1), sz_w=max(fn.sz_w(), 1)))
+
+
+@functools.lru_cache(maxsize=256)
+def _loaded(path: str, fn: ca.Function) -> Batch:
+    return Batch(Path(path), fn)
+
+
+def compiled_batch(fn: ca.Function, kind: str) -> Batch | None:
+    """``fn`` (dense inputs, one dense output) compiled with a loop over rows
+    (:class:`Batch`, cached under ``cache_root()/kind``, keyed by its serialized
+    expression and :func:`key_fields`), or None where compiling is off, no compiler is
+    found or the compile fails (said once on the logger ``tracking``). It computes the
+    same bits as ``fn`` in CasADi's virtual machine (``EXACT``: no fused multiply-add)."""
+    compiler = None if switched_off() else find_compiler()
+    if compiler is None:
+        return None
+    text = json.dumps({"fn": hashlib.sha256(fn.serialize().encode()).hexdigest(),
+                       "batch": _BATCH_C, **key_fields(compiler, EXACT)}, sort_keys=True)
+    key = hashlib.sha256(text.encode()).hexdigest()[:20]
+    target = cache_root() / kind / f"{fn.name()}_{key}.so"
+    if not target.exists():
+        failed = compile_c(lambda name: _write_batch(fn, name), target, compiler,
+                           fn.name(), EXACT)
+        if failed is not None:
+            _warn_once(f"the C compiler {compiler} failed on {fn.name()}: {failed}")
+            return None
+    return _loaded(str(target), fn)
+
+
+_warned: set[str] = set()
+
+
+def _warn_once(reason: str) -> None:
+    if reason not in _warned:
+        _log.warning("%s; using the interpreted function (slower, same results)", reason)
+    _warned.add(reason)
+
+
+__all__ = ["COMPILER_ENV", "DEFAULT_COMPILERS", "EXACT", "FLAGS", "NATIVE", "SWITCH_ENV",
+           "Batch", "cache_root", "compile_c", "compiled_batch", "cpu_target",
+           "find_compiler", "key_fields", "switched_off"]
