@@ -213,3 +213,14 @@ def test_mujoco_kernel_is_a_fixed_point_by_rollout(cache):
                 found = True
                 break
         assert found, (x, prev)
+
+
+def test_one_command_cell_is_the_vectorised_one():
+    from tracking.controllers.kernel_grid import prev_cell, prev_cell_one
+
+    prev = np.array([[v, w] for v in np.linspace(0.0, 1.0, 6) for w in np.linspace(-1, 1, 5)])
+    rng = np.random.default_rng(1)
+    # inside, outside the box and exactly halfway between nodes (rounding ties)
+    U = np.vstack([rng.uniform(-0.3, 1.3, (300, 2)), [[0.1, -0.75], [0.3, 0.25], [0.9, 0.75]]])
+    cells = prev_cell(prev, (6, 5), U)
+    assert [prev_cell_one(prev, (6, 5), u) for u in U] == cells.tolist()

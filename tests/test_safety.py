@@ -200,3 +200,14 @@ def test_the_clearance_over_nearby_obstacles_first_gives_the_same_values():
         spread = rng.uniform(0.05, 2.5)
         p = x + rng.uniform(-spread, spread, (30, 40, 2))
         np.testing.assert_array_equal(check.clearance(p, near=x), check.clearance(p))
+
+
+def test_one_position_clearance_is_the_vectorised_one_to_the_bit():
+    sc = load_scenario("lissajous")
+    check = ClearanceCheck(sc, EulerModel(), SafetyOptions(margin=0.0))
+    rng = np.random.default_rng(3)
+    points = np.vstack([rng.uniform(-3.5, 3.5, (400, 2)),
+                        np.array(sc.arena.obstacles)[:, :2]])  # obstacles' centres too
+    vectorised = check.clearance(points)
+    for q, c in zip(points, vectorised, strict=True):
+        assert check.clearance_one(float(q[0]), float(q[1])) == c

@@ -41,6 +41,7 @@ from tracking.controllers.kernel import (
     model_error,
     prev_cell,
 )
+from tracking.controllers.kernel_grid import prev_cell_one
 from tracking.controllers.plugins import check_control
 from tracking.controllers.safe_probability import (
     ProbabilitySpec,
@@ -186,13 +187,21 @@ class KernelFilter(Wrapper):
         return self._fits(y, p, node) & path_ok
 
     def _nominal_ok(self, state: np.ndarray, u: np.ndarray) -> bool:
-        """:meth:`admissible` for the nominal control alone, in slices (the hot path)."""
+        """:meth:`admissible` for the nominal control alone, on plain numbers where it
+        can (the hot path: the same test as :meth:`_successors` and :meth:`_fits`)."""
         kern = self.kernel
         if self.model.swept:
-            y, p, node, path_ok = self._successors(state, u[None, :])
-            return bool(path_ok[0]) and self._fits_one(y[0], int(p[0]), bool(node[0]))
+            P = self.model.path_array(state, u, self.u_prev, self.check.dt, self.check.n)
+            if any(self.check.clearance_one(float(q[0]), float(q[1])) - self.margin
+                   < self._path_need for q in P[:-1]):
+                return False
+            p = prev_cell_one(kern.prev, kern.prev_shape, u)
+            node = (not self.model.uses_previous_command
+                    or (abs(kern.prev[p, 0] - u[0]) < 1e-9 and abs(kern.prev[p, 1] - u[1])
+                        < 1e-9))
+            return self._fits_one(P[-1], p, bool(node))
         y = self.model.step(state, u, self.u_prev, self.check.dt)
-        p = int(prev_cell(kern.prev, kern.prev_shape, u)) if len(kern.prev) > 1 else 0
+        p = prev_cell_one(kern.prev, kern.prev_shape, u) if len(kern.prev) > 1 else 0
         return self._fits_one(y, p, True)
 
     def _nearest_admissible(self, state: np.ndarray, U: np.ndarray,

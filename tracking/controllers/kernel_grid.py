@@ -103,6 +103,18 @@ def prev_cell(prev: np.ndarray, shape: tuple[int, int], u_prev: Any) -> np.ndarr
 
 
 
+def prev_cell_one(prev: np.ndarray, shape: tuple[int, int], u_prev: Any) -> int:
+    """:func:`prev_cell` of one command (2,), in plain arithmetic (the same rounding)."""
+    pv, pw = shape
+    lo_v, lo_w = float(prev[0, 0]), float(prev[0, 1])
+    hi_v, hi_w = float(prev[-1, 0]), float(prev[-1, 1])
+    span_v = hi_v - lo_v if hi_v > lo_v else 1.0
+    span_w = hi_w - lo_w if hi_w > lo_w else 1.0
+    iv = min(max(round((float(u_prev[0]) - lo_v) / span_v * (pv - 1)), 0), pv - 1)
+    iw = min(max(round((float(u_prev[1]) - lo_w) / span_w * (pw - 1)), 0), pw - 1)
+    return iv * pw + iw
+
+
 def axis(lo: float, hi: float, cell: float) -> np.ndarray:
     n = max(2, int(math.ceil((hi - lo) / cell - 1e-9)) + 1)
     return np.linspace(lo, hi, n)

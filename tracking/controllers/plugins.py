@@ -22,6 +22,7 @@ import dataclasses
 import importlib
 import importlib.metadata
 import inspect
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -183,11 +184,14 @@ def check_control(name: str, k: int, u: Any, u_min: np.ndarray,
     if arr.shape != (2,):
         raise ControlError(f"{where}: returned a control of shape {arr.shape}, "
                            "expected 2 numbers (v, ω)")
-    if not np.all(np.isfinite(arr)):
+    v, w = float(arr[0]), float(arr[1])  # plain numbers: every step of every run
+    if not (math.isfinite(v) and math.isfinite(w)):
         raise ControlError(f"{where}: returned {arr.tolist()}, not a finite control")
-    if np.any(arr < u_min - 1e-9) or np.any(arr > u_max + 1e-9):
+    if (v < float(u_min[0]) - 1e-9 or w < float(u_min[1]) - 1e-9
+            or v > float(u_max[0]) + 1e-9 or w > float(u_max[1]) + 1e-9):
         raise ControlError(f"{where}: returned (v, ω) = {arr.tolist()}, outside the "
-                           f"control box [{u_min.tolist()}, {u_max.tolist()}]")
+                           f"control box [{np.asarray(u_min).tolist()}, "
+                           f"{np.asarray(u_max).tolist()}]")
     return arr
 
 

@@ -170,6 +170,19 @@ class ClearanceCheck:
         xmin, xmax, ymin, ymax = self.arena.bounds
         self._low = np.array([xmin, ymin]) + self.radius
         self._high = np.array([xmax, ymax]) - self.radius
+        self._circles = [(float(c[0]), float(c[1]), float(r))
+                         for c, r in zip(self._centers, self._radii, strict=True)]
+        self._box = (*self._low.tolist(), *self._high.tolist())
+
+    def clearance_one(self, x: float, y: float) -> float:
+        """:meth:`clearance` of one position, in plain arithmetic (the same value to the
+        bit: the same operations in the same order)."""
+        lx, ly, hx, hy = self._box
+        clear = min(min(x - lx, hx - x), min(y - ly, hy - y))
+        for cx, cy, r in self._circles:
+            dx, dy = x - cx, y - cy
+            clear = min(clear, math.sqrt(dx * dx + dy * dy) - r)
+        return clear
 
     def clearance(self, p: Any, near: Any = None) -> np.ndarray:
         """:meth:`ArenaConfig.clearance` of positions ``p`` (..., 2) with the footprint, in

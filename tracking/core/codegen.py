@@ -132,9 +132,9 @@ def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: s
 
 
 _BATCH_C = """
-/* {name} on m rows of its inputs: row i of input j at ins[j] + i * size_j, row i of the
-   output at out + i * {n_out} (tracking.core.codegen.Batch) */
-void {name}_batch(const casadi_real** ins, casadi_real* out, casadi_int m) {{
+/* {name} on m rows [input 0, input 1, ...] of {stride} numbers each at `in`, the output
+   of row i at out + i * {n_out} (tracking.core.codegen.Batch) */
+void {name}_batch(const casadi_real* in, casadi_real* out, casadi_int m) {{
   const casadi_real* arg[{sz_arg}];
   casadi_real* res[{sz_res}];
   casadi_int iw[{sz_iw}];
@@ -147,44 +147,58 @@ void {name}_batch(const casadi_real** ins, casadi_real* out, casadi_int m) {{
   }}
 }}
 """
+ROWS = 64  # rows a Batch keeps buffers for (a filter's candidates, GPI's refined controls)
 
 
 class Batch:
     """A compiled function of dense inputs and one dense output, evaluated on the rows of
     its inputs in one C loop: ``batch(a_1, ..., a_k)`` with a_j of shape (m, size_j)
-    returns (m, output size), the output's entries in column-major order (CasADi's)."""
+    returns (m, output size), the output's entries in column-major order (CasADi's). Up
+    to ``ROWS`` rows go through buffers made once (a call costs a few µs)."""
 
     def __init__(self, path: Path, fn: ca.Function):
         self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
         self.n_out = fn.size1_out(0) * fn.size2_out(0)
+        self._cols = np.cumsum([0, *self.sizes])
         self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
         self._fn = getattr(self._lib, f"{fn.name()}_batch")
-        self._fn.argtypes = [ctypes.POINTER(ctypes.c_void_p), ctypes.c_void_p,
-                             ctypes.c_longlong]
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong]
         self._fn.restype = None
+        self._in = np.empty((ROWS, int(self._cols[-1])))
+        self._out = np.empty((ROWS, self.n_out))
+        self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
+        self._lock = threading.Lock()
 
     def __call__(self, *arrays) -> np.ndarray:
-        ins = [np.ascontiguousarray(a, dtype=np.float64) for a in arrays]
-        m = len(ins[0])
-        if len(ins) != len(self.sizes) or any(
-                a.shape != (m, size) for a, size in zip(ins, self.sizes, strict=True)):
+        m = len(arrays[0])
+        if len(arrays) != len(self.sizes) or any(
+                np.shape(a) != (m, size) for a, size in zip(arrays, self.sizes, strict=True)):
             raise ValueError(f"expected rows of sizes {self.sizes}, got "
-                             f"{[a.shape for a in ins]}")
-        out = np.empty((m, self.n_out))
-        ptrs = (ctypes.c_void_p * len(ins))(*[a.ctypes.data for a in ins])
-        self._fn(ptrs, out.ctypes.data, m)
-        return out
+                             f"{[np.shape(a) for a in arrays]}")
+        if m > ROWS:
+            rows = np.concatenate([np.asarray(a, dtype=np.float64) for a in arrays], axis=1)
+            out = np.empty((m, self.n_out))
+            self._fn(rows.ctypes.data, out.ctypes.data, m)
+            return out
+        c = self._cols
+        with self._lock:
+            for j, a in enumerate(arrays):
+                self._in[:m, c[j]:c[j + 1]] = a
+            self._fn(self._ptrs[0], self._ptrs[1], m)
+            return self._out[:m].copy()
 
 
 def _write_batch(fn: ca.Function, name: str) -> None:
     """The C of ``fn`` and of its row loop (``_BATCH_C``) into the file ``name``."""
     fn.generate(name, {"with_header": False})
     sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
-    set_args = "\n".join(f"    arg[{j}] = ins[{j}] + {n} * i;" for j, n in enumerate(sizes))
+    offsets = np.cumsum([0, *sizes])
+    set_args = "\n".join(f"    arg[{j}] = in + {offsets[-1]} * i + {offsets[j]};"
+                         for j in range(len(sizes)))
     with open(name, "a") as fh:
         fh.write(_BATCH_C.format(
             name=fn.name(), n_out=fn.size1_out(0) * fn.size2_out(0), set_args=set_args,
-            sz_arg=max(fn.sz_arg(), 1), sz_res=max(fn.sz_res(), 1),
+            stride=int(offsets[-1]), sz_arg=max(fn.sz_arg(), 1), sz_res=max(fn.sz_res(), 1),
             sz_iw=max(fn.sz_iw(), 1), sz_w=max(fn.sz_w(), 1)))
 
 
