@@ -105,11 +105,12 @@ def key_fields(compiler: str, extra_flags: tuple[str, ...] = ()) -> dict:
 
 
 def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: str,
-              extra_flags: tuple[str, ...] = ()) -> str | None:
+              extra_flags: tuple[str, ...] = (), level: int = logging.INFO) -> str | None:
     """Compile the C that ``write(file_name)`` writes into the working directory (of
     ``what``, for the log) to the shared library ``target``, atomically (a temporary
     file renamed; a second process asking for it meanwhile waits, then finds it made).
-    None on success, else the compiler's last line of complaint."""
+    None on success, else the compiler's last line of complaint. It is logged at
+    ``level`` (a compile of seconds is worth a line; one of a split second is not)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     with exclusive(target.with_suffix(".lock")):
         if target.exists():
@@ -119,7 +120,7 @@ def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: s
                 write("gen.c")
             out = Path(tmp) / target.name
             start = time.perf_counter()
-            _log.info("compiling %s to %s (once per cache) ...", what, target)
+            _log.log(level, "compiling %s to %s (once per cache) ...", what, target)
             proc = subprocess.run([compiler, *FLAGS, *extra_flags, *cpu_target(compiler)[0],
                                    str(Path(tmp) / "gen.c"), "-o", str(out)],
                                   capture_output=True, text=True)
@@ -127,7 +128,7 @@ def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: s
                 lines = (proc.stderr or proc.stdout).strip().splitlines()
                 return lines[-1] if lines else "?"
             os.replace(out, target)
-            _log.info("compiled in %.1f s", time.perf_counter() - start)
+            _log.log(level, "compiled in %.1f s", time.perf_counter() - start)
     return None
 
 
@@ -222,7 +223,7 @@ def compiled_batch(fn: ca.Function, kind: str) -> Batch | None:
     target = cache_root() / kind / f"{fn.name()}_{key}.so"
     if not target.exists():
         failed = compile_c(lambda name: _write_batch(fn, name), target, compiler,
-                           fn.name(), EXACT)
+                           fn.name(), EXACT, logging.DEBUG)
         if failed is not None:
             _warn_once(f"the C compiler {compiler} failed on {fn.name()}: {failed}")
             return None

@@ -109,11 +109,12 @@ class Recovery:
         and on a plant that moves continuously the path's midpoint) ends inside an
         obstacle or a wall while the robot is clear of them now."""
         sc = self.scenario
-        radius = sc.robot.radius
-        if sc.arena.clearance(state[:2], radius) < 0.0:
-            return False  # already in contact: the plan's job is to get out
         poses = self.model.path_array(state, u, u_prev, sc.dt, 2 if self.model.swept else 1)
-        return bool(sc.arena.clearance(poses[:, :2], radius).min() < 0.0)
+        # one clearance call: now, then the step's poses
+        clear = sc.arena.clearance(np.vstack([state[:2], poses[:, :2]]), sc.robot.radius)
+        if clear[0] < 0.0:
+            return False  # already in contact: the plan's job is to get out
+        return bool(clear[1:].min() < 0.0)
 
     def veto(self, result: Result, e0, ref, state, p, u_prev) -> tuple[Result, bool]:
         """``result``, or, when its first step runs into an obstacle or a wall, IPOPT's

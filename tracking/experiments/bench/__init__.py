@@ -79,8 +79,9 @@ def register_safety(sub) -> None:
     p.add_argument("--sims", default="kinematic,mujoco")
     p.add_argument("--filter", default="both", metavar="SETTINGS",
                    help="the safety filter: off, on (the filter of safety.method), both "
-                   "(off and on, side by side; the default) or a list of off, sampled and "
-                   "kernel (e.g. off,sampled,kernel: every filter side by side)")
+                   "(off and on, side by side; the default) or a list of off, sampled, "
+                   "kernel and probability (e.g. off,sampled,kernel,probability: every "
+                   "filter side by side)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a --set value for every run (e.g. time.duration=10, gpi.n_xy=15)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
