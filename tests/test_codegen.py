@@ -81,3 +81,15 @@ def test_a_failing_compiler_leaves_the_interpreted_path_and_says_so_once(
     np.testing.assert_allclose(first(x, u, up), np.stack(MODEL.path(x, u, up, 0.5, 3),
                                                          axis=-2).reshape(4, 9), atol=1e-12)
     assert not list(compiling.glob("*.so"))
+
+
+def test_a_model_with_a_compiled_path_is_pickled_and_copied_without_it(compiling):
+    import copy
+    import pickle
+
+    x, u, up = _rows(3)
+    before = MODEL.path_array(x, u, up, 0.5, 4)
+    assert isinstance(MODEL.__dict__["_path_functions"][(0.5, 4)], codegen.Batch)
+    for twin in (pickle.loads(pickle.dumps(MODEL)), copy.deepcopy(MODEL)):
+        assert twin == MODEL and "_path_functions" not in twin.__dict__
+        np.testing.assert_array_equal(twin.path_array(x, u, up, 0.5, 4), before)

@@ -57,6 +57,13 @@ class ActuatedUnicycle(PlantModel):
     def params(self) -> dict[str, Any]:
         return asdict(self)
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled (sent to a worker, copied) without its built path functions: a compiled
+        one holds a loaded library; the copy builds its own on first use."""
+        state = dict(self.__dict__)
+        state.pop("_path_functions", None)
+        return state
+
     # ------------------------------------------------------------------ dynamics
 
     def _rhs(self, px, py, th, s, d, cs, cd, m):
