@@ -105,3 +105,19 @@ def test_wrap_angle_maps_to_minus_pi_to_pi():
     assert np.all(w >= -math.pi) and np.all(w < math.pi)
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+
+
+def test_euler_path_array_is_its_path_stacked_to_the_bit():
+    from tracking.plants.prediction import EulerModel, PlantModel
+
+    model, rng = EulerModel(), np.random.default_rng(0)
+    for lead in [(), (1,), (7,), (3, 6)]:
+        x, u = rng.normal(0.0, 3.0, lead + (3,)), rng.uniform(-1.0, 1.0, lead + (2,))
+        for n in (1, 2, 5):
+            fast = model.path_array(x, u, None, 0.5, n)
+            assert fast.shape == lead + (n, 3)
+            np.testing.assert_array_equal(fast, PlantModel.path_array(model, x, u, None, 0.5, n))
+    # one pose against many controls, the filters' case
+    x, U = rng.normal(size=3), rng.uniform(-1.0, 1.0, (40, 2))
+    np.testing.assert_array_equal(model.path_array(x, U, np.zeros(2), 0.25, 3),
+                                  PlantModel.path_array(model, x, U, np.zeros(2), 0.25, 3))

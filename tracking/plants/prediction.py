@@ -107,6 +107,16 @@ class EulerModel(PlantModel):
     def path(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> list:
         return [unicycle_step(x, u, dt * (i + 1) / n) for i in range(n)]
 
+    def path_array(self, x: Any, u: Any, u_prev: Any, dt: float, n: int) -> np.ndarray:
+        """:meth:`path` for all n instants at once: the same operations on the same
+        numbers (so the same bits), without a step call per instant (the safety filters'
+        hot path)."""
+        x, u, _ = path_inputs(x, u, u_prev)
+        s = dt * np.arange(1, n + 1) / n  # (n,): dt·(i+1)/n, as path() computes it
+        th, v, om = x[..., 2:3], u[..., 0:1], u[..., 1:2]
+        return np.stack([x[..., 0:1] + s * np.cos(th) * v, x[..., 1:2] + s * np.sin(th) * v,
+                         th + s * om], axis=-1)
+
     def chord_deviation(self, dt: float, u_min, u_max, n: int = 9) -> float:
         return 0.0  # the step is the straight segment itself
 
