@@ -218,7 +218,7 @@ def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def test_polylines_are_drawn_through_few_points_within_the_tolerance():
-    from tracking.output.render import _LINE_TOL, _TRAIL_STEP, Trail, simplify
+    from tracking.output.polyline import _LINE_TOL, _TRAIL_STEP, Trail, simplify
 
     sc = load_scenario("lissajous")
     t = np.linspace(0.0, 120.0, 3601)

@@ -22,10 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from tracking.output.compare import colours
+from tracking.output.polyline import Trail
 from tracking.output.render import (
     _BLUE,
     _WHITE,
-    Trail,
     VideoOptions,
     VideoRecorder,
     _font_scale,
