@@ -127,10 +127,6 @@ class ActuatedUnicycle(PlantModel):
         fn = fns.get((dt, n))
         if fn is None:
             fn = fns[(dt, n)] = _path_function(self, float(dt), int(n))
-        if np.ndim(x) == 1 and np.ndim(u) == 1 and (u_prev is None or np.ndim(u_prev) == 1):
-            up = u if u_prev is None else u_prev  # one pose: no broadcasting to do
-            return fn(*(np.asarray(a, dtype=float).reshape(1, -1) for a in (x, u, up))
-                      ).reshape(n, 3)
         inputs = path_inputs(x, u, u_prev)
         lead = inputs[0].shape[:-1]
         return fn(*(a.reshape(-1, a.shape[-1]) for a in inputs)).reshape(lead + (n, 3))

@@ -166,5 +166,7 @@ def path_inputs(x: Any, u: Any, u_prev: Any) -> tuple[np.ndarray, np.ndarray, np
     x = np.asarray(x, dtype=float)
     u = np.asarray(u, dtype=float)
     up = u if u_prev is None else np.asarray(u_prev, dtype=float)
+    if x.ndim == u.ndim == up.ndim == 1:
+        return x, u, up  # one pose: nothing to broadcast (the filters' hot path)
     lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], up.shape[:-1])
     return tuple(np.broadcast_to(a, lead + a.shape[-1:]) for a in (x, u, up))  # type: ignore[return-value]
