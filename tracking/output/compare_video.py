@@ -42,7 +42,7 @@ if TYPE_CHECKING:
 
 ROBOT_XML = MODELS_DIR / "diffdrive.xml"
 
-_REF_POINT = np.array([0.15, 0.35, 0.95, 0.8], dtype=np.float32)  # the reference's blue
+_REF_POINT = np.array([0.15, 0.35, 0.95, 1.0], dtype=np.float32)  # the reference's blue
 _PAINTED = ("shell", "deck")  # the robot's materials that take its colour
 _MARKER_RGBA = [1.0, 1.0, 1.0, 1.0]
 # The arena's lights brighten a matt surface facing up by about 1/0.7: colours painted
@@ -110,20 +110,21 @@ class CompareRecorder(VideoRecorder):
         """Render the robots at ``poses`` (one (x, y, θ) per label) as the frame at time
         ``t`` [s], append it to the video and return it."""
         for adr, pose in zip(self._adrs, poses, strict=True):
-            place(self.data, adr, self._z, pose)
+            place(self.data.qpos, adr, self._z, pose)
         self.data.time = t
         pose_world(self.model, self.data)
         ref = self.scenario.reference.at(np.array([t]))[0]
         scene = self.begin(self.data)
         if self.options.trail:
-            self.polyline(scene, self._ref_path, _BLUE, 2.0)
+            self.stroke(self._ref_path, _BLUE, 2.0, "reference", len(self._ref_path))
         self.add_geom(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.035] * 3,
                       [ref[0], ref[1], 0.05], _REF_POINT)
         self._legend(scene, 0, f"t {t:.1f} s", None)
         for i, (pose, rgba) in enumerate(zip(poses, self.rgbas, strict=True)):
             self._trails[i].add(pose)
             if self.options.trail:
-                self.polyline(scene, self._trails[i].points(pose), rgba, 3.0)
+                self.stroke(self._trails[i].points(pose), rgba, 3.0, f"trail{i}",
+                            self._trails[i].settled)
             self.arrow(scene, pose, self._shaded[i])
             # names stacked by index, apart even where robots meet
             self.label(scene, [pose[0] + 0.1, pose[1] + 0.1 - 0.15 * i, 0.2], self.labels[i],

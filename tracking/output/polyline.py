@@ -65,6 +65,11 @@ class Trail:
             self._pending = []
         self._pending.append(q)
 
+    @property
+    def settled(self) -> int:
+        """How many of the first points of :meth:`points` stay as they are from now on."""
+        return len(self._vertices)
+
     def points(self, pose: np.ndarray) -> np.ndarray:
         """The polyline's points (n, 3), ending at the robot's ``pose``."""
         tail = self._pending[-1:] + [np.array([pose[0], pose[1], _LINE_Z])]

@@ -16,6 +16,7 @@ simulated time, so a video lasts ``duration / speed`` seconds.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,9 +26,12 @@ import numpy as np
 
 from tracking.core.errors import OptionError
 from tracking.core.files import publish, temp_beside
+from tracking.output.background import BackgroundVideo
+from tracking.output.floor import PlainFloor
+from tracking.output.overlay import DepthRenderer, FloorLines, Line
 from tracking.output.polyline import _LINE_TOL, _LINE_Z, Trail, simplify
 from tracking.plants._mujoco import GLError, gl_help, mujoco
-from tracking.plants.world import BASE_JOINT, build_model, yaw_quat
+from tracking.plants.world import BASE_JOINT, TOP_CAMERA, build_model, yaw_quat
 from tracking.problem.dynamics import wrap_angle
 from tracking.problem.scenario import Scenario
 
@@ -47,6 +51,9 @@ class VideoOptions:
     shadows: bool = False  # shadows and reflections: prettier, ~4x slower on a CPU
     quality: int = 7  # H.264 quality, 0 (worst) to 10 (best)
     msaa: int = 0  # multisample anti-aliasing samples (0, 2, 4, 8): smoother, ~2x slower at 4
+    # render and encode in a second process, beside the run (the same frames): the run
+    # then pays only for sending each frame's poses
+    background: bool = True
 
     def __post_init__(self):
         if self.camera not in CAMERAS:
@@ -78,7 +85,7 @@ _BLUE = np.array([0.15, 0.35, 0.95, 1.0], dtype=np.float32)
 _ORANGE = np.array([1.0, 0.5, 0.0, 1.0], dtype=np.float32)
 _GREEN = np.array([0.1, 0.75, 0.25, 1.0], dtype=np.float32)
 _WHITE = np.array([1.0, 1.0, 1.0, 1.0], dtype=np.float32)
-_MAX_SEGMENTS = 1000  # per polyline, to bound the scene size and the time per frame
+_REF_SAMPLES = 8000  # samples of the reference path, at most, before it is simplified
 
 
 def _font_scale(width: int) -> mujoco.mjtFontScale:
@@ -91,9 +98,10 @@ def _font_scale(width: int) -> mujoco.mjtFontScale:
 
 
 def _error_colour(error: float) -> np.ndarray:
-    """Green at 0 m, yellow at 0.25 m, red from 0.5 m of position error."""
+    """Green at 0 m, yellow at 0.25 m, red from 0.5 m of position error (opaque: the
+    lines drawn after the scene show through transparent geoms)."""
     s = min(max(error / 0.5, 0.0), 1.0)
-    return np.array([min(1.0, 2 * s), min(1.0, 2 * (1 - s)), 0.1, 0.9], dtype=np.float32)
+    return np.array([min(1.0, 2 * s), min(1.0, 2 * (1 - s)), 0.1, 1.0], dtype=np.float32)
 
 
 class VideoRecorder:
@@ -115,21 +123,27 @@ class VideoRecorder:
         self._tmp: Path | None = None
         self._trail = Trail()
         self._plan: np.ndarray | None = None
+        self._data: mujoco.MjData | None = None  # for frame_qpos
         # one lap of a periodic reference (the laps overlap), finely sampled, simplified
         span = scenario.steps * scenario.dt
         period = scenario.reference.period_s
         span = min(span, period) if period else span
         ref = scenario.reference.at(np.linspace(
-            0.0, span, min(int(16 * span / scenario.dt) + 1, 8 * _MAX_SEGMENTS)))
+            0.0, span, min(int(16 * span / scenario.dt) + 1, _REF_SAMPLES)))
         self._ref_path = simplify(np.column_stack([ref[:, :2], np.full(len(ref), _LINE_Z)]),
                                   _LINE_TOL)
         opt = self.options
-        vis = self.model.vis.global_
+        # the renderer's own copy of the world (the simulator's stays as it is)
+        self._floor = PlainFloor(self.model, opt.camera == TOP_CAMERA)
+        shown = self._floor.model
+        if shown is self.model:
+            shown = copy.copy(self.model)
+        vis = shown.vis.global_
         vis.offwidth = max(int(vis.offwidth), opt.width)
         vis.offheight = max(int(vis.offheight), opt.height)
-        self.model.vis.quality.offsamples = opt.msaa
+        shown.vis.quality.offsamples = opt.msaa
         try:
-            self.renderer = mujoco.Renderer(self.model, height=opt.height, width=opt.width,
+            self.renderer = DepthRenderer(shown, height=opt.height, width=opt.width,
                                             font_scale=_font_scale(opt.width))
         except Exception as exc:  # EGL/OSMesa failures surface as many exception types
             raise GLError(gl_help(f"{type(exc).__name__}: {exc}")) from None
@@ -139,6 +153,9 @@ class VideoRecorder:
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._camera.fixedcamid = self.model.camera(opt.camera).id
+        self._lines = FloorLines(shown, opt.width, opt.height)
+        self._strokes: list[Line] = []  # this frame's lines
+        self._shown: mujoco.MjData | None = None  # this frame's data
 
     # ------------------------------------------------------------------ frames
 
@@ -167,11 +184,11 @@ class VideoRecorder:
 
         scene = self.begin(data)
         if self.options.trail:
-            self.polyline(scene, self._ref_path, _BLUE, 2.0)
-            self.polyline(scene, self._trail.points(pose), _ORANGE, 3.0)
+            self.stroke(self._ref_path, _BLUE, 2.0, "reference", len(self._ref_path))
+            self.stroke(self._trail.points(pose), _ORANGE, 3.0, "trail", self._trail.settled)
         if self._plan is not None and len(self._plan) > 1:
             plan = np.column_stack([self._plan[:, :2], np.full(len(self._plan), _LINE_Z)])
-            self.polyline(scene, plan, _GREEN, 2.0)
+            self.stroke(plan, _GREEN, 2.0)
         self.add_geom(scene, mujoco.mjtGeom.mjGEOM_SPHERE, [0.07, 0.07, 0.07],
                       [ref[0], ref[1], 0.05], _error_colour(error))
         # A heading arrow over the robot: the chassis is small in a top view of the arena.
@@ -180,17 +197,30 @@ class VideoRecorder:
                    _WHITE)
         return self.emit()
 
+    def frame_qpos(self, qpos: np.ndarray, t: float) -> np.ndarray:
+        """:meth:`frame` of the world posed at ``qpos`` (the simulator's, or a replay's)."""
+        if self._data is None:
+            self._data = mujoco.MjData(self.model)
+        self._data.qpos[:] = qpos
+        self._data.time = t
+        pose_world(self.model, self._data)
+        return self.frame(self._data, t)
+
     def begin(self, data: mujoco.MjData) -> mujoco.MjvScene:
         """Start a frame: the scene of ``data`` seen by the camera, to draw on (the encoder
         is started by the first frame)."""
         if self._writer is None:
             self.open()
         self.renderer.update_scene(data, camera=self._camera)
+        self._floor.draw(self.renderer.scene)
+        self._shown, self._strokes = data, []
         return self.renderer.scene
 
     def emit(self) -> np.ndarray:
-        """Render the scene :meth:`begin` started, append it to the video and return it."""
-        pixels = self.renderer.render()
+        """Render the scene :meth:`begin` started with the lines :meth:`stroke` asked for,
+        append it to the video and return it."""
+        pixels, depth = self.renderer.render_with_depth()
+        self._lines.draw(pixels, depth, self._shown, self._camera.fixedcamid, self._strokes)
         self._writer.append_data(pixels)
         self.frames += 1
         return pixels
@@ -259,26 +289,12 @@ class VideoRecorder:
         if geom is not None:
             geom.label = text
 
-    @staticmethod
-    def polyline(scene: mujoco.MjvScene, points: np.ndarray, rgba: np.ndarray,
-                 width_px: float) -> None:
-        """Line segments through ``points`` (N, 3), at most ``_MAX_SEGMENTS`` of them."""
-        if len(points) < 2:
-            return
-        stride = max(1, int(math.ceil((len(points) - 1) / _MAX_SEGMENTS)))
-        pts = points[::stride]
-        if not np.array_equal(pts[-1], points[-1]):
-            pts = np.vstack([pts, points[-1]])
-        zero3, eye = np.zeros(3), np.eye(3).ravel()
-        line = mujoco.mjtGeom.mjGEOM_LINE
-        for a, b in zip(pts[:-1], pts[1:], strict=True):
-            if scene.ngeom >= scene.maxgeom:
-                return
-            geom = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(geom, line, zero3, zero3, eye, rgba)
-            mujoco.mjv_connector(geom, line, width_px, a, b)
-            geom.category = mujoco.mjtCatBit.mjCAT_DECOR
-            scene.ngeom += 1
+    def stroke(self, points: np.ndarray, rgba: np.ndarray, width_px: float,
+               key: str | None = None, stable: int = 0) -> None:
+        """A polyline through ``points`` (N, 3) on the floor, ``width_px`` wide, drawn
+        into this frame (:mod:`tracking.output.overlay`); ``key`` names a line whose first
+        ``stable`` points are the same in every frame."""
+        self._strokes.append(Line(points, rgba, width_px, key, stable))
 
     # ------------------------------------------------------------------ lifetime
 
@@ -328,11 +344,11 @@ def pose_at(states: np.ndarray, dt: float, t: float) -> np.ndarray:
     return between(states[k], states[k + 1], (t - k * dt) / dt)
 
 
-def place(data: mujoco.MjData, adr: int, z: float, pose: np.ndarray) -> None:
+def place(qpos: np.ndarray, adr: int, z: float, pose: np.ndarray) -> None:
     """Put the free joint whose position starts at ``qpos[adr]`` at ``pose`` (x, y, θ),
     at height ``z``, upright."""
-    data.qpos[adr:adr + 3] = (pose[0], pose[1], z)
-    data.qpos[adr + 3:adr + 7] = yaw_quat(pose[2])
+    qpos[adr:adr + 3] = (pose[0], pose[1], z)
+    qpos[adr + 3:adr + 7] = yaw_quat(pose[2])
 
 
 def pose_world(model: mujoco.MjModel, data: mujoco.MjData) -> None:
@@ -347,23 +363,21 @@ def pose_world(model: mujoco.MjModel, data: mujoco.MjData) -> None:
 
 class PoseReplay:
     """Films a simulator without MuJoCo physics: after each control step, the frames due
-    in (t_k, t_{k+1}] are rendered with the robot's pose interpolated between the states
+    in (t_k, t_{k+1}] are drawn with the robot's pose interpolated between the states
     of steps k and k+1 (straight line, heading along the shorter arc)."""
 
-    def __init__(self, recorder: VideoRecorder):
+    def __init__(self, recorder: VideoRecorder | BackgroundVideo):
         self.recorder = recorder
         self.model = recorder.model
-        self.data = mujoco.MjData(self.model)
+        self._qpos = self.model.qpos0.copy()
         self._adr = int(self.model.jnt_qposadr[self.model.joint(BASE_JOINT).id])
         self._z = float(self.model.qpos0[self._adr + 2])
         self._previous: np.ndarray | None = None
         self._next_frame = 0
 
     def _show(self, pose: np.ndarray, t: float) -> None:
-        place(self.data, self._adr, self._z, pose)
-        self.data.time = t
-        pose_world(self.model, self.data)
-        self.recorder.frame(self.data, t)
+        place(self._qpos, self._adr, self._z, pose)
+        self.recorder.frame_qpos(self._qpos, t)
 
     def __call__(self, k: int, state: np.ndarray, sim: Any, controller: Any) -> None:
         dt = sim.scenario.dt
@@ -381,14 +395,16 @@ class PoseReplay:
         self._previous = b
 
 
-def attach_video(recorder: VideoRecorder, simulator: Any) -> list:
+def attach_video(recorder: VideoRecorder | BackgroundVideo, simulator: Any) -> list:
     """Connect ``recorder`` to ``simulator`` and return the observers for ``run(...)``.
 
-    A simulator with ``add_frame_hook`` (MuJoCo) is filmed from its own physics (and the
-    recorder must have been built on ``simulator.model``); any other is replayed."""
+    A simulator with ``add_frame_hook`` (MuJoCo) is filmed from its own physics, posed
+    as it is at each frame's physics step (and the recorder must have been built on
+    ``simulator.model``); any other is replayed."""
     if hasattr(simulator, "add_frame_hook"):
         period = recorder.options.frame_period
-        simulator.add_frame_hook(period, lambda sim: recorder.frame(sim.data, sim.data.time))
+        simulator.add_frame_hook(
+            period, lambda sim: recorder.frame_qpos(sim.data.qpos, sim.data.time))
 
         def keep_plan(k, state, sim, controller) -> None:
             recorder.set_plan(controller.plan())
@@ -398,10 +414,20 @@ def attach_video(recorder: VideoRecorder, simulator: Any) -> list:
 
 
 def open_video(path: str | Path, scenario: Scenario, simulator: Any,
-               options: VideoOptions | None = None) -> tuple[VideoRecorder, list]:
-    """A recorder for ``simulator`` (on its own model when it has one) and its observers."""
+               options: VideoOptions | None = None, progress: bool = False
+               ) -> tuple[VideoRecorder | BackgroundVideo, list]:
+    """A recorder for ``simulator`` (on its own model when it has one), in a second
+    process unless ``options.background`` is off, and its observers. ``progress``: a
+    progress bar while :meth:`finish` waits for a background video's last frames."""
+    options = options or VideoOptions()
     model = getattr(simulator, "model", None)
-    recorder = VideoRecorder(path, scenario, options, model=model)
+    if options.background:
+        model = model if model is not None else build_model(scenario)
+        recorder: VideoRecorder | BackgroundVideo = BackgroundVideo(
+            VideoRecorder, path, scenario, options, model, model=model, options=options,
+            progress=progress)
+    else:
+        recorder = VideoRecorder(path, scenario, options, model=model)
     try:
         observers = attach_video(recorder, simulator)
     except BaseException:

@@ -109,7 +109,7 @@ def simulate(args: argparse.Namespace, scenario, controller, simulator,
         if video is not None:
             from tracking.output.render import open_video
 
-            recorder, observers = open_video(args.video, scenario, simulator, video)
+            recorder, observers = open_video(args.video, scenario, simulator, video, progress)
         try:
             result = run(scenario, simulator, controller, seed=args.seed,
                          observers=observers, record_plans=False, progress=progress)
