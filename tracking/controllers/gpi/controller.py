@@ -39,6 +39,7 @@ import numpy as np
 from tracking.controllers.base import Controller
 from tracking.controllers.clearance import ClearancePolicy
 from tracking.controllers.gpi import PolicyData, obtain_policy
+from tracking.controllers.gpi.expect import compiled_expectation
 from tracking.controllers.gpi.grid import (
     band_width,
     dense_from_periodic,
@@ -96,6 +97,7 @@ class GPIController(Controller):
             scenario, safety=SafetyOptions()).filter_margin(self.avoids_obstacles))
         self._recovery = ClearanceCheck(scenario, self.model, recovery)
         self._recovery_U = self._recovery.grid()
+        self._expect = compiled_expectation(g, sigma, self.bands, nb)
 
     def _ref(self, k: int) -> np.ndarray:
         """The reference pose at step ``k``; the table grows (doubling) when an episode
@@ -157,26 +159,18 @@ class GPIController(Controller):
         expectation factors by axis and every control is scored at once; with another plant
         model the ``REFINE`` best controls by that score are scored again with the plant
         model's next error (from the measured pose and the previous command)."""
-        g = self.data.grid
-        bx, by, bth = self.bands
-        nb = self.effective.noise_band
         Vn, vfar = self._next(t)
         ref_next = self._ref(k + 1).copy()
         ref = self.refs[k]
         ref_next[2] = ref[2] + wrap_angle(ref_next[2] - ref[2])
         d = error_step(e, self.U, ref, ref_next, self.scenario.dt)  # (nv, nw, 3)
-        sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
-        sy, wy, oy = hat_gauss_band(g.y, d[:, 0, 1], self.sigma[1], by, nb)
-        ith, wth = hat_gauss_periodic(g.theta, d[0, :, 2], self.sigma[2], bth, nb)
-        stay = (1.0 - ox) * (1.0 - oy)
         euler = isinstance(self.model, EulerModel)
+        if self._expect is not None:
+            EV, stay = self._expect.factored(Vn, d[:, 0, 0], d[:, 0, 1], d[0, :, 2], vfar)
+        else:
+            EV, stay = self._factored(d, Vn, vfar)
         if stay.max() < 1e-9 and euler:
             return self._fallback(k, state)
-        ia = sx[:, None, None] + np.arange(bx)[None, :, None]
-        ib = sy[:, None, None] + np.arange(by)[None, None, :]
-        G = Vn[ia, ib]  # (nv, bx, by, nθ)
-        H = np.einsum("vabc,va,vb->vc", G, wx, wy)
-        EV = H @ dense_from_periodic(ith, wth, len(g.theta)).T + ((1.0 - stay) * vfar)[:, None]
         J = (self.u_cost + self.scenario.cost.gamma * EV).reshape(-1)
         U = self.U.reshape(-1, 2)
         if euler:
@@ -184,25 +178,50 @@ class GPIController(Controller):
         best = np.argsort(J)[:REFINE]
         return self._refined(U[best], e, ref, ref_next, Vn, vfar, k, state)
 
-    def _refined(self, U: np.ndarray, e, ref, ref_next, Vn, vfar, k, state) -> np.ndarray:
-        """The best of controls ``U`` (P, 2) with the plant model's next error."""
+    def _factored(self, d: np.ndarray, Vn: np.ndarray, vfar: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """E[V_{t+1}] of every look-ahead control (nv, nw) in numpy, the expectation
+        factored by axis (Euler's next error: x and y by v, heading by ω), and the mass
+        inside the grid (nv,)."""
         g = self.data.grid
         bx, by, bth = self.bands
         nb = self.effective.noise_band
+        sx, wx, ox = hat_gauss_band(g.x, d[:, 0, 0], self.sigma[0], bx, nb)
+        sy, wy, oy = hat_gauss_band(g.y, d[:, 0, 1], self.sigma[1], by, nb)
+        ith, wth = hat_gauss_periodic(g.theta, d[0, :, 2], self.sigma[2], bth, nb)
+        stay = (1.0 - ox) * (1.0 - oy)
+        ia = sx[:, None, None] + np.arange(bx)[None, :, None]
+        ib = sy[:, None, None] + np.arange(by)[None, None, :]
+        G = Vn[ia, ib]  # (nv, bx, by, nθ)
+        H = np.einsum("vabc,va,vb->vc", G, wx, wy)
+        dense = dense_from_periodic(ith, wth, len(g.theta))
+        return H @ dense.T + ((1.0 - stay) * vfar)[:, None], stay
+
+    def _refined(self, U: np.ndarray, e, ref, ref_next, Vn, vfar, k, state) -> np.ndarray:
+        """The best of controls ``U`` (P, 2) with the plant model's next error."""
         pose = np.asarray(e, float) + ref
         d = self.model.step(pose, U, self.u_prev, self.scenario.dt) - ref_next  # (P, 3)
+        expect = self._expect if self._expect is not None else self._banded
+        EV, stay = expect(Vn, d, vfar)
+        if stay.max() < 1e-9:
+            return self._fallback(k, state)
+        J = control_cost(U, self.scenario.cost.R_matrix) + self.scenario.cost.gamma * EV
+        return self._control(U[int(np.argmin(J))])
+
+    def _banded(self, Vn: np.ndarray, d: np.ndarray, vfar: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """E[V_{t+1}] at the next errors ``d`` (P, 3) in numpy, and the mass inside."""
+        g = self.data.grid
+        bx, by, bth = self.bands
+        nb = self.effective.noise_band
         sx, wx, ox = hat_gauss_band(g.x, d[:, 0], self.sigma[0], bx, nb)
         sy, wy, oy = hat_gauss_band(g.y, d[:, 1], self.sigma[1], by, nb)
         ith, wth = hat_gauss_periodic(g.theta, d[:, 2], self.sigma[2], bth, nb)
         stay = (1.0 - ox) * (1.0 - oy)
-        if stay.max() < 1e-9:
-            return self._fallback(k, state)
         ia = sx[:, None, None, None] + np.arange(bx)[None, :, None, None]
         ib = sy[:, None, None, None] + np.arange(by)[None, None, :, None]
         G = Vn[ia, ib, ith[:, None, None, :]]  # (P, bx, by, bθ)
-        EV = np.einsum("pabc,pa,pb,pc->p", G, wx, wy, wth) + (1.0 - stay) * vfar
-        J = control_cost(U, self.scenario.cost.R_matrix) + self.scenario.cost.gamma * EV
-        return self._control(U[int(np.argmin(J))])
+        return np.einsum("pabc,pa,pb,pc->p", G, wx, wy, wth) + (1.0 - stay) * vfar, stay
 
     @staticmethod
     def _control(u: np.ndarray) -> np.ndarray:
