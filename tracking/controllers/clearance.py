@@ -31,6 +31,20 @@ PASSAGE_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
+class Passages:
+    """Passages between two sides (obstacles 0..n-1, walls n..n+3): for each, its sides
+    ``a`` < ``b``, the ``gap`` G between their surfaces and the gap's midpoint ``mid``."""
+
+    a: np.ndarray  # (m,) int
+    b: np.ndarray  # (m,) int
+    gap: np.ndarray  # (m,) [m]
+    mid: np.ndarray  # (m, 2)
+
+    def __len__(self) -> int:
+        return len(self.gap)
+
+
+@dataclass(frozen=True)
 class ClearancePolicy:
     """How far from obstacles and walls the robot is kept, for one scenario and one set of
     settings. Every distance is a clearance [m]; ``*_pad`` ones are measured from the
@@ -103,32 +117,40 @@ class ClearancePolicy:
         """Footprint, margin and tightening: what CEC's stage t keeps from the centre."""
         return self.radius + self.margin + self.tightening(t)
 
-    def passages(self, arena: Any, bulge: float = 0.0) -> list[tuple[int, int, float, Any]]:
-        """The passages the robot fits through with room for the noise: (a, b, G, m) for
-        every two obstacles, or obstacle and wall, whose surfaces are G apart with G/2 −
-        (radius + ``bulge``) at least ``PASSAGE_SIGMAS``·σ, m the gap's midpoint.
-        Obstacles are 0..n-1, the walls n..n+3 (xmin, xmax, ymin, ymax). ``bulge``: how far
-        the path between samples strays from the chord (CEC's ``chord_pad``)."""
+    def passages(self, arena: Any, bulge: float = 0.0, widest: float | None = None
+                 ) -> Passages:
+        """The passages the robot fits through with room for the noise: every two
+        obstacles, or obstacle and wall, whose surfaces are G apart with G/2 − (radius +
+        ``bulge``) at least ``PASSAGE_SIGMAS``·σ (:class:`Passages`). Obstacles are
+        0..n-1, the walls n..n+3 (xmin, xmax, ymin, ymax). ``bulge``: how far the path
+        between samples strays from the chord (CEC's ``chord_pad``). ``widest``: the
+        largest pad they will cap; a passage wider than twice that plus the bulge caps
+        none (:meth:`passage_pad`) and is left out (in a cluttered room, most pairs)."""
         obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
         xmin, xmax, ymin, ymax = arena.bounds
-        n, out = len(obs), []
-        for i, (cx, cy, r) in enumerate(obs):
-            c = np.array([cx, cy])
-            sides = []
-            for j in range(i + 1, n):
-                d = obs[j, :2] - c
-                dist = float(np.hypot(*d))
-                u = d / max(dist, 1e-12)
-                sides.append((j, dist - r - obs[j, 2], c + u * (r + (dist - r - obs[j, 2]) / 2)))
-            for w, (g, u) in enumerate(((cx - r - xmin, (-1, 0)), (xmax - cx - r, (1, 0)),
-                                        (cy - r - ymin, (0, -1)), (ymax - cy - r, (0, 1)))):
-                sides.append((n + w, g, c + np.array(u) * (r + g / 2)))
-            out += [(i, j, float(g), m) for j, g, m in sides
-                    if g / 2.0 - (self.radius + bulge) >= PASSAGE_SIGMAS * self.sigma]
-        return out
+        n = len(obs)
+        c, r = obs[:, :2], obs[:, 2]
+        i, j = np.triu_indices(n, k=1)  # obstacle pairs, i < j
+        d = c[j] - c[i]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        u = d / np.maximum(dist, 1e-12)[:, None]
+        g_pair = dist - r[i] - r[j]
+        mid_pair = c[i] + u * (r[i] + g_pair / 2)[:, None]
+        walls = np.array([(-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0)])
+        g_wall = np.column_stack([c[:, 0] - r - xmin, xmax - c[:, 0] - r,
+                                  c[:, 1] - r - ymin, ymax - c[:, 1] - r])  # (n, 4)
+        mid_wall = c[:, None, :] + walls[None] * (r[:, None] + g_wall / 2)[..., None]
+        a = np.concatenate([i, np.repeat(np.arange(n), 4)])
+        b = np.concatenate([j, np.tile(n + np.arange(4), n)])
+        g = np.concatenate([g_pair, g_wall.ravel()])
+        mid = np.concatenate([mid_pair, mid_wall.reshape(-1, 2)])
+        keep = g / 2.0 - (self.radius + bulge) >= PASSAGE_SIGMAS * self.sigma
+        if widest is not None:
+            keep &= ~(widest + bulge < g / 2.0)  # as passage_pad tells a pad it caps
+        return Passages(a[keep], b[keep], g[keep], mid[keep])
 
     def passage_gaps(self, arena: Any, bulge: float = 0.0, near: Any = None,
-                     reach: float = 0.0, passages: list | None = None
+                     reach: float = 0.0, passages: Passages | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
         """Each obstacle's and each wall's (xmin, xmax, ymin, ymax) narrowest passage
         (:meth:`passages`, or ``passages`` computed before), inf where there is none; with
@@ -137,16 +159,21 @@ class ClearancePolicy:
         n = len(arena.obstacles)
         gaps = np.full(n + 4, np.inf)  # obstacles 0..n-1, then the walls
         found = self.passages(arena, bulge) if passages is None else passages
-        if not found:
-            return gaps[:n], gaps[n:]
-        a, b, g = (np.array([x[i] for x in found]) for i in range(3))
-        if near is not None:
-            mids = np.array([x[3] for x in found])
-            d = np.linalg.norm(mids[:, None, :] - np.asarray(near)[None], axis=-1).min(axis=1)
-            keep = d <= g / 2 + reach
+        a, b, g = found.a, found.b, found.gap
+        if near is not None and len(g):
+            near = np.asarray(near, dtype=float).reshape(-1, 2)
+            # Only the passages within reach of the points' bounding circle can be within
+            # reach of a point (most of a cluttered room's are not); those are measured.
+            centre = near.mean(axis=0)
+            spread = float(np.sqrt(((near - centre) ** 2).sum(axis=1)).max())
+            off = found.mid - centre
+            maybe = np.flatnonzero(np.sqrt((off ** 2).sum(axis=1))
+                                   <= g / 2 + reach + spread + 1e-9)
+            d = np.linalg.norm(found.mid[maybe, None, :] - near[None], axis=-1).min(axis=1)
+            keep = maybe[d <= g[maybe] / 2 + reach]
             a, b, g = a[keep], b[keep], g[keep]
-        np.minimum.at(gaps, a.astype(int), g)
-        np.minimum.at(gaps, b.astype(int), g)
+        np.minimum.at(gaps, a, g)
+        np.minimum.at(gaps, b, g)
         return gaps[:n], gaps[n:]
 
     def passage_pad(self, pad: Any, gap: Any, bulge: Any = 0.0, radius: Any = None) -> Any:

@@ -57,11 +57,13 @@ class ArenaConfig:
         """Signed clearance [m] of positions ``p`` (..., 2) to every obstacle, then to the
         four walls (xmin, xmax, ymin, ymax): shape (..., n_obstacles + 4)."""
         p = np.asarray(p, dtype=float)
-        x, y = p[..., 0], p[..., 1]
+        x, y = p[..., 0, None], p[..., 1, None]
         xmin, xmax, ymin, ymax = self.bounds
-        cols = [np.hypot(x - cx, y - cy) - r - radius for cx, cy, r in self.obstacles]
-        cols += [x - xmin - radius, xmax - x - radius, y - ymin - radius, ymax - y - radius]
-        return np.stack(cols, axis=-1)
+        obs = np.asarray(self.obstacles, dtype=float).reshape(-1, 3)
+        return np.concatenate([
+            np.hypot(x - obs[:, 0], y - obs[:, 1]) - obs[:, 2] - radius,
+            x - xmin - radius, xmax - x - radius, y - ymin - radius, ymax - y - radius],
+            axis=-1)
 
     def clearance(self, p: Any, radius: float = 0.0) -> np.ndarray:
         """The smallest signed clearance of each position; negative means a collision."""

@@ -48,7 +48,10 @@ class CecController(Controller):
                          if self.options.cost_to_go == "geodesic" else None)
         self.guided_steps = 0  # steps whose cost had a virtual target (a blocked view)
         self._slot_ids = list(range(self.problem.K))  # the obstacles in the NLP's slots
-        self._passage_list = self.problem.policy.passages(scenario.arena, self.problem.chord_pad)
+        # the passages that can cap a stage's pad (the NLP's "pads")
+        self._passage_list = self.problem.policy.passages(
+            scenario.arena, self.problem.chord_pad,
+            max(self.problem.policy.stage_pad(t) for t in self.problem.stages))
         self.unslotted_steps = 0  # steps with an obstacle in reach left out of the slots
         # An obstacle this close to the robot can be met within one step at full speed.
         robot = scenario.robot
