@@ -183,11 +183,11 @@ def test_bad_safety_options_are_one_line_errors(cli, item, words):
     assert code == 2 and words in err and len(err.strip().splitlines()) == 1
 
 
-def test_the_clearance_over_nearby_obstacles_first_gives_the_same_values():
-    """With 100 small obstacles, the filter's clearance of a step's sampled poses is taken
-    over the obstacles near the robot first (ClearanceCheck.clearance(..., near=x)); it
-    must give every point's value over all of them, to the last bit, including points far
-    from every obstacle near the robot."""
+def test_the_clearance_over_each_tiles_candidates_gives_the_same_values():
+    """With 100 small obstacles, the filter's clearance of many sampled poses is taken
+    over the obstacles that can be each pose's nearest (its tile's candidates); it must
+    give every point's value over all of them, to the last bit, in tight clusters and in
+    spreads across the arena."""
     from tracking.controllers.clearance import ClearancePolicy
     from tracking.experiments.bench.clutter import cluttered
 
@@ -199,7 +199,10 @@ def test_the_clearance_over_nearby_obstacles_first_gives_the_same_values():
         x = rng.uniform(-2.8, 2.8, 2)
         spread = rng.uniform(0.05, 2.5)
         p = x + rng.uniform(-spread, spread, (30, 40, 2))
-        np.testing.assert_array_equal(check.clearance(p, near=x), check.clearance(p))
+        walls = np.minimum(p - check._low, check._high - p).min(axis=-1)
+        every = np.minimum(check._obstacles(p, check._centers, check._radii), walls)
+        np.testing.assert_array_equal(check.clearance(p, near=x), every)
+        np.testing.assert_array_equal(check.clearance(p[:2, :3]), every[:2, :3])  # few
 
 
 def test_one_position_clearance_is_the_vectorised_one_to_the_bit():

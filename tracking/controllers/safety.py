@@ -53,11 +53,12 @@ from tracking.problem.scenario import Scenario
 
 ESCAPE_TIEBREAK = 0.05  # weight of where a backup ends against its worst slack
 ESCAPE_TOLERANCE = 0.005  # [m] ways out this close to the best count as equally good
-# The clearance of a step's sampled poses is first taken over the obstacles within their
-# reach and NEAR_EXTRA more of the robot (with more than NEAR_MIN of them): the same
-# values, at 100 small obstacles a fraction of the time (see ClearanceCheck.clearance).
-NEAR_EXTRA = 0.5  # [m]
+# With more than NEAR_MIN obstacles and TILED_POINTS points, each sampled pose's clearance
+# is taken over the obstacles that can be its nearest (those of its TILE-sided tile): the
+# same values, at 100 small obstacles a fraction of the time (ClearanceCheck.clearance).
 NEAR_MIN = 8
+TILED_POINTS = 256
+TILE = 0.3  # [m]
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
@@ -186,30 +187,22 @@ class ClearanceCheck:
 
     def clearance(self, p: Any, near: Any = None) -> np.ndarray:
         """:meth:`ArenaConfig.clearance` of positions ``p`` (..., 2) with the footprint, in
-        one vectorised expression (the filter's hot path). With ``near`` (a position the
-        points lie around), the obstacles within the points' spread and NEAR_EXTRA of it
-        are taken first; a point whose clearance there exceeds what any other obstacle can
-        offer (its distance from ``near`` less the spread, the triangle inequality) keeps
-        it, the others are taken over every obstacle: the same values either way."""
+        one vectorised expression (the filter's hot path). With more than NEAR_MIN
+        obstacles and many points, each point is measured against the obstacles that can
+        be its nearest only (:func:`_tile_candidates`): the same values, exactly.
+        ``near`` is accepted for callers that name the points' centre; it is not needed."""
         p = np.asarray(p, dtype=float)
         walls = np.minimum(p - self._low, self._high - p).min(axis=-1)
         if not len(self._radii):
             return walls
-        if near is None or len(self._radii) <= NEAR_MIN:
+        if len(self._radii) <= NEAR_MIN or p.size < 2 * TILED_POINTS:
             return np.minimum(self._obstacles(p, self._centers, self._radii), walls)
-        spread = float(np.sqrt(((p - near) ** 2).sum(-1)).max())
-        dist = np.sqrt(((self._centers - near) ** 2).sum(-1)) - self._radii
-        close = dist <= spread + NEAR_EXTRA
-        clear = walls
-        if close.any():
-            clear = np.minimum(self._obstacles(p, self._centers[close], self._radii[close]),
-                               walls)
-        if close.all():
-            return clear
-        unsure = clear > dist[~close].min() - spread
-        if unsure.any():
-            clear[unsure] = self.clearance(p[unsure])
-        return clear
+        flat = p.reshape(-1, 2)
+        tile, cand = _tile_candidates(flat, self._centers, self._radii)
+        idx = cand[tile]  # (points, K): each point's candidates (padded with a repeat)
+        d = flat[:, None, :] - self._centers[idx]
+        obstacles = (np.sqrt((d * d).sum(-1)) - self._radii[idx]).min(axis=-1)
+        return np.minimum(obstacles.reshape(p.shape[:-1]), walls)
 
     @staticmethod
     def _obstacles(p: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
@@ -414,3 +407,27 @@ FILTERS = {"sampled": "tracking.controllers.safety:SafetyFilter",
 
 __all__ = ["BLIND_MARGIN", "FILTERS", "ClearanceCheck", "SafetyFilter", "SafetyOptions",
            "recovery_control", "swept", "wrap_safety"]
+
+
+def _tile_candidates(points: np.ndarray, centers: np.ndarray, radii: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """For points (m, 2) and circles: each point's tile (m,) and each tile's candidate
+    circles (tiles, K; a short list repeats its first). A circle is a tile's candidate
+    when its surface is within 2h of the nearest surface from the tile's centre (h: the
+    half-diagonal): for any point of the tile, a circle left out is farther than that
+    nearest one (triangle inequality), so the minimum over the candidates is the minimum
+    over all."""
+    ij = np.floor(points / TILE).astype(np.int64)
+    low = ij.min(axis=0)
+    ij -= low
+    width = int(ij[:, 1].max()) + 1
+    keys, tile = np.unique(ij[:, 0] * width + ij[:, 1], return_inverse=True)
+    centre = (np.column_stack([keys // width, keys % width]) + low + 0.5) * TILE
+    half = TILE * math.sqrt(0.5)
+    d = centers[None] - centre[:, None]
+    surface = np.sqrt((d * d).sum(-1)) - radii  # (tiles, circles)
+    near = surface <= surface.min(axis=1, keepdims=True) + 2.0 * half + 1e-9
+    k = int(near.sum(axis=1).max())
+    order = np.argsort(~near, axis=1, kind="stable")[:, :k]  # candidates first
+    cand = np.where(np.take_along_axis(near, order, axis=1), order, order[:, :1])
+    return tile.reshape(-1), cand
