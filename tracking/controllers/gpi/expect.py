@@ -82,6 +82,23 @@ static long band(const double* nodes, long n, double mu, double sig, long b, dou
   return start;
 }
 
+/* The heading axis's band (periodic): weights wt summing to 1 on the node indices it
+   (already wrapped); text is the axis extended by reps nodes on each side. */
+static void theta_band(const double* text, long nte, long reps, long nt, double mu,
+                       double sig, long bt, double k, double* wt, long* it) {
+  double ot, tt = 0.0;
+  double tw = fmod(mu - text[reps], 2.0 * M_PI);
+  if (tw < 0.0) tw += 2.0 * M_PI;
+  long st = band(text, nte, tw + text[reps], sig, bt, k, wt, &ot);
+  for (long c = 0; c < bt; ++c) {
+    tt += wt[c];
+    long i = (st + c - reps) % nt;
+    it[c] = i < 0 ? i + nt : i;
+  }
+  double inv = tt > 0.0 ? tt : 1.0;
+  for (long c = 0; c < bt; ++c) wt[c] /= inv;
+}
+
 /* For each of the P rows of mu (x, y, theta): ev = E[V] over the hat-interpolated values
    V (nx, ny, nt) inside the grid, plus (1 - stay) * vfar; stay = the mass inside. The
    heading axis is periodic: text (nte nodes) is the heading axis extended by reps nodes
@@ -93,21 +110,10 @@ void gpi_expect(const double* V, long nx, long ny, long nt,
   double wx[bx], wy[by], wt[bt];
   long it[bt];
   for (long p = 0; p < P; ++p) {
-    double ox, oy, ot;
+    double ox, oy;
     long sx = band(gx, nx, mu[3 * p], sigma[0], bx, k, wx, &ox);
     long sy = band(gy, ny, mu[3 * p + 1], sigma[1], by, k, wy, &oy);
-    double tw = fmod(mu[3 * p + 2] - text[reps], 2.0 * M_PI);
-    if (tw < 0.0) tw += 2.0 * M_PI;
-    tw += text[reps];
-    long st = band(text, nte, tw, sigma[2], bt, k, wt, &ot);
-    double tt = 0.0;
-    for (long c = 0; c < bt; ++c) {
-      tt += wt[c];
-      long i = (st + c - reps) % nt;
-      it[c] = i < 0 ? i + nt : i;
-    }
-    double inv = tt > 0.0 ? tt : 1.0;
-    for (long c = 0; c < bt; ++c) wt[c] /= inv;
+    theta_band(text, nte, reps, nt, mu[3 * p + 2], sigma[2], bt, k, wt, it);
     double sum = 0.0;
     for (long a = 0; a < bx; ++a) {
       const double* Va = V + (sx + a) * ny * nt;
@@ -127,21 +133,6 @@ void gpi_expect(const double* V, long nx, long ny, long nt,
 /* The same for the nv x nw look-ahead controls of Euler's step, factored by axis: the
    next error's x and y depend on v only (mux, muy: nv), its heading on omega only (muth:
    nw). ev (nv x nw), stay (nv). */
-static void theta_band(const double* text, long nte, long reps, long nt, double mu,
-                       double sig, long bt, double k, double* wt, long* it) {
-  double ot, tt = 0.0;
-  double tw = fmod(mu - text[reps], 2.0 * M_PI);
-  if (tw < 0.0) tw += 2.0 * M_PI;
-  long st = band(text, nte, tw + text[reps], sig, bt, k, wt, &ot);
-  for (long c = 0; c < bt; ++c) {
-    tt += wt[c];
-    long i = (st + c - reps) % nt;
-    it[c] = i < 0 ? i + nt : i;
-  }
-  double inv = tt > 0.0 ? tt : 1.0;
-  for (long c = 0; c < bt; ++c) wt[c] /= inv;
-}
-
 void gpi_expect_factored(const double* V, long nx, long ny, long nt,
                          const double* gx, const double* gy, const double* text, long nte,
                          long reps, const double* mux, const double* muy, long nv,
