@@ -3,11 +3,14 @@ the frame, and the recorder in a second process. Each is checked against what it
 replaces, on real EGL/OSMesa frames."""
 
 import copy
+import os
+import time
 
 import numpy as np
 import pytest
 
 from tracking.interfaces.cli import main
+from tracking.output import background
 from tracking.output.background import BackgroundVideo
 from tracking.output.overlay import FloorLines, Line
 from tracking.output.render import VideoOptions, VideoRecorder, pose_world
@@ -107,6 +110,35 @@ def test_stroked_lines_cover_the_pixels_opengl_lines_do(tmp_path, camera, width)
     assert 0.9 < got.sum() / want.sum() < 1.15  # as thick
 
 
+def test_a_line_passing_behind_the_camera_keeps_its_part_in_front(tmp_path):
+    """Long straight segments across the arena, seen by the follow camera: each has an end
+    behind the camera, and its part in front is drawn as OpenGL clips it."""
+    scenario, model, data = _world()
+    cam = model.camera("follow").id
+    ahead = -data.cam_xmat[cam].reshape(3, 3)[:, 2]
+    ahead = ahead[:2] / np.hypot(*ahead[:2])
+    side = np.array([-ahead[1], ahead[0]])
+    foot = data.cam_xpos[cam][:2]
+    # from 3 m ahead of the camera's foot to 2 m behind it, and back, 0.3 m to each side
+    points = np.array([[*(foot + 3.0 * ahead + 0.3 * side), 0.004],
+                       [*(foot - 2.0 * ahead + 0.3 * side), 0.004],
+                       [*(foot - 2.0 * ahead - 0.3 * side), 0.004],
+                       [*(foot + 3.0 * ahead - 0.3 * side), 0.004]])
+    want = _is_blue(_textured_frame(model, data, "follow",
+                                    lambda scene: _gl_lines(scene, points, BLUE, 3)))
+    with VideoRecorder(tmp_path / "v.mp4", scenario,
+                       VideoOptions(width=W, height=H, camera="follow"), model=model) as rec:
+        rec.begin(data)
+        rec.stroke(points, BLUE, 3)
+        rgb, depth = rec.renderer.render_with_depth()
+        _, behind = rec._lines.project(data, rec._camera.fixedcamid, points)
+        rec._lines.draw(rgb, depth, data, rec._camera.fixedcamid, rec._strokes)
+    got = _is_blue(rgb)
+    assert (behind < 0).any() and (behind > 0).any()  # the case under test
+    assert want.sum() > 200
+    assert (got & want).sum() / (got | want).sum() > 0.75
+
+
 def test_what_stands_over_a_line_hides_it(tmp_path):
     scenario, model, data = _world()
     (ox, oy, r), *_ = scenario.arena.obstacles
@@ -176,8 +208,17 @@ def _background(tmp_path):
                            model=model, options=options), model
 
 
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
 def test_a_failure_in_the_second_process_is_raised_here_and_leaves_no_file(tmp_path):
     video, model = _background(tmp_path)
+    pid = video._proc.pid
     with video:
         video.frame_qpos(model.qpos0, 0.0)
         video.frame_qpos(np.zeros(model.nq + 5), 0.1)  # a world this is not
@@ -185,15 +226,27 @@ def test_a_failure_in_the_second_process_is_raised_here_and_leaves_no_file(tmp_p
             for k in range(100):
                 video.frame_qpos(model.qpos0, 0.2 + 0.1 * k)
             video.finish()
-    assert not video._proc.is_alive()
+    assert _gone(pid)
     assert not list(tmp_path.iterdir())
 
 
-def test_closing_an_unfinished_background_video_stops_it_and_removes_the_file(tmp_path):
+@pytest.mark.parametrize("patience", [10.0, 0.0])
+def test_closing_an_unfinished_background_video_stops_it_and_removes_the_file(
+        tmp_path, monkeypatch, patience):
+    """Asked to stop, the process removes its file; one that does not stop in time
+    (patience 0: killed at once) has its file removed by this process."""
+    monkeypatch.setattr(background, "_CLOSE_TIMEOUT", patience)
     video, model = _background(tmp_path)
-    for k in range(5):
+    pid = video._proc.pid
+    for k in range(60):
         video.frame_qpos(model.qpos0, 0.1 * k)
+    deadline = time.monotonic() + 60.0
+    while video._rendered.value < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)  # its file is open
+    assert video._tmp.value and list(tmp_path.glob(".*"))
     video.close()
-    assert not video._proc.is_alive()
+    assert _gone(pid)
     assert not list(tmp_path.iterdir())
     video.close()  # closing twice is harmless
+    with pytest.raises(RuntimeError, match="closed"):
+        video.frame_qpos(model.qpos0, 9.0)

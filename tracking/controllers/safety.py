@@ -195,7 +195,8 @@ class ClearanceCheck:
         walls = np.minimum(p - self._low, self._high - p).min(axis=-1)
         if not len(self._radii):
             return walls
-        if len(self._radii) <= NEAR_MIN or p.size < 2 * TILED_POINTS:
+        if (len(self._radii) <= NEAR_MIN or p.size < 2 * TILED_POINTS
+                or not np.isfinite(p).all()):
             return np.minimum(self._obstacles(p, self._centers, self._radii), walls)
         flat = p.reshape(-1, 2)
         tile, cand = _tile_candidates(flat, self._centers, self._radii)

@@ -18,8 +18,10 @@ them from the same ``qpos``), and so is the file.
 from __future__ import annotations
 
 import multiprocessing
+import pickle
 import threading
 from collections.abc import Callable
+from multiprocessing.reduction import ForkingPickler
 from pathlib import Path
 from typing import Any
 
@@ -45,17 +47,26 @@ class BackgroundVideo:
         self.options = options
         self.progress = progress
         self.frames = 0  # sent
+        # The recorder's arguments (the world: ~1 MB) go down the pipe, pickled here (a
+        # failure is raised now), sent by a thread while the child starts: through the
+        # spawn itself they would block this process on a child that never reads them.
+        payload = ForkingPickler.dumps((factory, args))
         ctx = multiprocessing.get_context("spawn")
         self._rendered = ctx.Value("l", 0)
+        self._stop = ctx.Event()  # out of band: the child stops without reading the pipe
+        self._tmp = ctx.Array("c", 4096)  # the child's unfinished file, removed if killed
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, self._rendered),
+        self._proc = ctx.Process(target=_serve,
+                                 args=(child, self._rendered, self._stop, self._tmp),
                                  name="tracking-video", daemon=True)
-        self._proc.start()
+        try:
+            self._proc.start()
+        except BaseException:
+            self._conn.close()
+            child.close()
+            raise
         child.close()
-        # The recorder's arguments (the world: ~1 MB) go down the pipe, not through the
-        # spawn itself, which would block here on a child that never reads them; sent by
-        # a thread while the child starts.
-        self._handover = threading.Thread(target=self._hand_over, args=(factory, args),
+        self._handover = threading.Thread(target=self._hand_over, args=(payload,),
                                           daemon=True)
         self._handover.start()
         self._ready = False
@@ -91,19 +102,22 @@ class BackgroundVideo:
         return Path(self._reply("finished"))
 
     def close(self) -> None:
-        """Stop the process (an unfinished video is removed by it)."""
+        """Stop the process: it removes its unfinished video, or this one does after
+        killing a process that did not stop."""
+        if self._proc is None:
+            return
+        self._stop.set()
+        self._proc.join(_CLOSE_TIMEOUT)
         if self._proc.is_alive():
-            if not self._handover.is_alive():
-                try:
-                    self._conn.send(("close", ()))
-                except OSError:
-                    pass
-                self._proc.join(_CLOSE_TIMEOUT)
-            if self._proc.is_alive():
-                self._proc.kill()
-                self._proc.join()
+            self._proc.kill()
+            self._proc.join()
+        left = self._tmp.value.decode()
+        if left:
+            Path(left).unlink(missing_ok=True)
+        self._conn.close()  # a handover still under way fails and ends
         self._handover.join()
-        self._conn.close()
+        self._proc.close()
+        self._proc = None
 
     def __enter__(self) -> BackgroundVideo:
         return self
@@ -113,17 +127,20 @@ class BackgroundVideo:
 
     # ------------------------------------------------------------------ the pipe
 
-    def _hand_over(self, factory: Callable[..., Any], args: tuple) -> None:
+    def _hand_over(self, payload: bytes) -> None:
         try:
-            self._conn.send((factory, args))
+            self._conn.send_bytes(payload)
         except OSError:
-            pass  # it died: seen when it does not say it is ready
+            pass  # it died or was stopped: seen when it does not say it is ready
 
     def _send(self, name: str, *args: Any) -> None:
+        if self._proc is None:
+            raise RuntimeError("video: the recorder is closed")
         if not self._ready:
-            self._handover.join()
-            if not self._conn.poll(_START_TIMEOUT):
-                raise RuntimeError("video: the renderer did not start")
+            self._handover.join(_START_TIMEOUT)
+            if self._handover.is_alive() or not self._conn.poll(_START_TIMEOUT):
+                raise RuntimeError("video: the renderer's process did not start within "
+                                   f"{_START_TIMEOUT:.0f} s")
             self._reply("ready")
             self._ready = True
         if self._conn.poll():  # a message before the end is a failure
@@ -150,25 +167,30 @@ class BackgroundVideo:
         raise {"gl": GLError, "user": UserError}.get(error, RuntimeError)(text)
 
 
-def _serve(conn, rendered) -> None:
-    """The child: build the recorder, then do what the pipe says until finish or close."""
+def _serve(conn, rendered, stop, tmp) -> None:
+    """The child: build the recorder, then do what the pipe says until finish, or until
+    the parent is gone or asks it to stop."""
     try:
-        factory, args = conn.recv()
+        factory, args = pickle.loads(conn.recv_bytes())
         recorder = factory(*args)
     except Exception as exc:
         conn.send(("error", _describe(exc)))
         return
     conn.send(("ready", None))
-    with recorder:
+    with recorder:  # its unfinished file is removed on the way out
         while True:
             try:
+                while not conn.poll(0.2):
+                    if stop.is_set():
+                        return
+                if stop.is_set():
+                    return
                 name, call_args = conn.recv()
             except (EOFError, OSError):
-                return  # the run is gone: the recorder removes its unfinished file
-            if name == "close":
-                return
+                return  # the run is gone
             try:
                 if name == "finish":
+                    tmp.value = b""
                     conn.send(("finished", str(recorder.finish())))
                     return
                 getattr(recorder, name)(*call_args)
@@ -176,13 +198,18 @@ def _serve(conn, rendered) -> None:
                 conn.send(("error", _describe(exc)))
                 return
             if name == "frame_qpos":
+                if rendered.value == 0 and recorder.unfinished is not None:
+                    tmp.value = str(recorder.unfinished).encode()[:4095]
                 rendered.value += 1
+
+
+_MAX_TEXT = 4000  # characters of a failure sent back: a message, not a pipe's worth
 
 
 def _describe(exc: Exception) -> tuple[str, str]:
     """What the parent raises for ``exc``: its kind and one line."""
     if isinstance(exc, GLError):
-        return "gl", str(exc)
+        return "gl", str(exc)[:_MAX_TEXT]
     if isinstance(exc, UserError):
-        return "user", str(exc)
-    return "bug", f"video: {type(exc).__name__}: {exc}"
+        return "user", str(exc)[:_MAX_TEXT]
+    return "bug", f"video: {type(exc).__name__}: {exc}"[:_MAX_TEXT]

@@ -53,8 +53,15 @@ class FloorLines:
         """Pixel coordinates (n, 2: column, row, from the top-left corner) of world
         ``points`` (n, 3) seen by fixed camera ``camera`` of ``data``, and their depths
         along its axis [m] (not positive: behind the camera)."""
+        return self._image(camera, self._local(data, camera, points))
+
+    @staticmethod
+    def _local(data: mujoco.MjData, camera: int, points: np.ndarray) -> np.ndarray:
+        """``points`` in the camera's frame: x right, y up, -z ahead."""
         rot = data.cam_xmat[camera].reshape(3, 3)
-        local = (points - data.cam_xpos[camera]) @ rot  # camera frame: x right, y up, -z ahead
+        return (np.asarray(points, dtype=float) - data.cam_xpos[camera]) @ rot
+
+    def _image(self, camera: int, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         depth = -local[:, 2]
         f = 0.5 * self.height / math.tan(0.5 * float(self._fovy[camera]))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -108,8 +115,23 @@ class FloorLines:
 
     def _stroke(self, data: mujoco.MjData, camera: int, points: np.ndarray, width: int
                 ) -> tuple[np.ndarray, np.ndarray]:
-        uv, depth = self.project(data, camera, np.asarray(points, dtype=float))
-        rows, cols, at = _stroke(uv, depth, width, self._near, self.width, self.height)
+        """The pixels (flat indices) of the polyline through ``points`` and its depth at
+        each: each segment clipped to the near plane (a segment passing behind the
+        camera keeps its part in front, as OpenGL clips it) and to the frame."""
+        local = self._local(data, camera, points)
+        a, b = local[:-1], local[1:]
+        near = self._near * (1.0 + 1e-6)
+        za, zb = -a[:, 2], -b[:, 2]
+        front = np.isfinite(local).all(axis=1)
+        keep = ((za > near) | (zb > near)) & front[:-1] & front[1:]
+        a, b, za, zb = a[keep], b[keep], za[keep], zb[keep]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = np.where(za < near, (near - za) / (zb - za), 0.0)
+            tb = np.where(zb < near, (near - zb) / (za - zb), 0.0)
+        a, b = a + ta[:, None] * (b - a), b + tb[:, None] * (a - b)
+        (uva, da), (uvb, db) = self._image(camera, a), self._image(camera, b)
+        uva, uvb, da, db = _clip_to_frame(uva, uvb, da, db, self.width, self.height, width)
+        rows, cols, at = _stroke(uva, uvb, da, db, width, self.width, self.height)
         pixel = rows * self.width + cols
         pixel, first = np.unique(pixel, return_index=True)  # samples overlap
         return pixel, at[first]
@@ -144,14 +166,35 @@ class _Stroked:
         self.at = np.concatenate([self.at, at])
 
 
-def _stroke(uv: np.ndarray, depth: np.ndarray, width: int, near: float, w: int, h: int
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The pixels (rows, columns) a polyline through ``uv`` covers, ``width`` pixels wide,
-    and the line's depth at each, segments with an end behind the near plane left out."""
-    a, b = uv[:-1], uv[1:]
-    da, db = depth[:-1], depth[1:]
-    ok = (da > near) & (db > near) & np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
-    a, b, da, db = a[ok], b[ok], da[ok], db[ok]
+def _clip_to_frame(a: np.ndarray, b: np.ndarray, da: np.ndarray, db: np.ndarray,
+                   w: int, h: int, margin: int) -> tuple[np.ndarray, ...]:
+    """Segments from pixel ``a`` to ``b`` (depths ``da``, ``db``) cut to the frame and
+    ``margin`` pixels around it (Liang-Barsky), the depths at the cuts perspective-correct;
+    segments wholly outside left out."""
+    d = b - a
+    t0, t1 = np.zeros(len(a)), np.ones(len(a))
+    for axis, lo, hi in ((0, -margin, w + margin), (1, -margin, h + margin)):
+        for p, q in ((-d[:, axis], a[:, axis] - lo), (d[:, axis], hi - a[:, axis])):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                r = q / p
+            parallel = p == 0.0
+            t0 = np.where(~parallel & (p < 0.0), np.maximum(t0, r), t0)
+            t1 = np.where(~parallel & (p > 0.0), np.minimum(t1, r), t1)
+            t1 = np.where(parallel & (q < 0.0), -1.0, t1)  # parallel and outside
+    ok = t0 <= t1
+    a, d, da, db, t0, t1 = a[ok], d[ok], da[ok], db[ok], t0[ok], t1[ok]
+
+    def depth_at(t: np.ndarray) -> np.ndarray:
+        return 1.0 / ((1.0 - t) / da + t / db)
+
+    return (a + t0[:, None] * d, a + t1[:, None] * d, depth_at(t0), depth_at(t1))
+
+
+def _stroke(a: np.ndarray, b: np.ndarray, da: np.ndarray, db: np.ndarray, width: int,
+            w: int, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixels (rows, columns) the segments from ``a`` to ``b`` (pixels, depths ``da``
+    and ``db`` in front of the camera) cover, ``width`` pixels wide, and the line's depth
+    at each."""
     if not len(a):
         return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
     # one sample per pixel along the major axis (a DDA), and the widening across it, as

@@ -298,6 +298,11 @@ class VideoRecorder:
 
     # ------------------------------------------------------------------ lifetime
 
+    @property
+    def unfinished(self) -> Path | None:
+        """The temporary file the video is written to until :meth:`finish`, if any."""
+        return self._tmp
+
     def finish(self) -> Path:
         """Close the encoder and move the video to ``path``."""
         if self._writer is None:

@@ -187,10 +187,12 @@ class Expectation:
 
     def __call__(self, V: np.ndarray, mu: np.ndarray, vfar: float
                  ) -> tuple[np.ndarray, np.ndarray]:
-        V = np.ascontiguousarray(V, dtype=float)
+        V = self._values(V)
         mu = np.ascontiguousarray(mu, dtype=float).reshape(-1, 3)
         P = len(mu)
         ev, stay = np.empty(P), np.empty(P)
+        if not P:
+            return ev, stay
         L, D = ctypes.c_long, ctypes.c_double
         nx, ny, nt = V.shape
         with self._lock:
@@ -208,10 +210,14 @@ class Expectation:
                  vfar: float) -> tuple[np.ndarray, np.ndarray]:
         """E[V] of the nv x nw controls of Euler's step, whose next error's x and y are
         ``mux``, ``muy`` (by v) and heading ``muth`` (by ω), and the mass inside (nv)."""
-        V = np.ascontiguousarray(V, dtype=float)
+        V = self._values(V)
         mux, muy, muth = (np.ascontiguousarray(m, dtype=float) for m in (mux, muy, muth))
         nv, nw = len(mux), len(muth)
+        if len(muy) != nv:
+            raise ValueError(f"mux and muy differ in length: {nv} against {len(muy)}")
         ev, stay = np.empty((nv, nw)), np.empty(nv)
+        if not nv or not nw:
+            return ev, stay
         L, D, P = ctypes.c_long, ctypes.c_double, ctypes.c_void_p
         nx, ny, nt = V.shape
         with self._lock:
@@ -223,6 +229,15 @@ class Expectation:
                 L(self.bands[1]), L(self.bands[2]), D(self.noise_band), D(vfar),
                 P(ev.ctypes.data), P(stay.ctypes.data))
         return ev, stay
+
+
+    def _values(self, V: np.ndarray) -> np.ndarray:
+        """``V`` as the C reads it, checked against the grid (it indexes V by it)."""
+        V = np.ascontiguousarray(V, dtype=float)
+        if V.shape != (len(self.gx), len(self.gy), self.nt):
+            raise ValueError(f"values of shape {V.shape} for a grid of "
+                             f"{(len(self.gx), len(self.gy), self.nt)}")
+        return V
 
 
 def compiled_expectation(grid, sigma, bands, noise_band) -> Expectation | None:
