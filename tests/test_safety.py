@@ -201,7 +201,7 @@ def test_the_clearance_over_each_tiles_candidates_gives_the_same_values():
         p = x + rng.uniform(-spread, spread, (30, 40, 2))
         walls = np.minimum(p - check._low, check._high - p).min(axis=-1)
         every = np.minimum(check._obstacles(p, check._centers, check._radii), walls)
-        np.testing.assert_array_equal(check.clearance(p, near=x), every)
+        np.testing.assert_array_equal(check.clearance(p), every)
         np.testing.assert_array_equal(check.clearance(p[:2, :3]), every[:2, :3])  # few
 
 

@@ -185,12 +185,11 @@ class ClearanceCheck:
             clear = min(clear, math.sqrt(dx * dx + dy * dy) - r)
         return clear
 
-    def clearance(self, p: Any, near: Any = None) -> np.ndarray:
+    def clearance(self, p: Any) -> np.ndarray:
         """:meth:`ArenaConfig.clearance` of positions ``p`` (..., 2) with the footprint, in
         one vectorised expression (the filter's hot path). With more than NEAR_MIN
         obstacles and many points, each point is measured against the obstacles that can
-        be its nearest only (:func:`_tile_candidates`): the same values, exactly.
-        ``near`` is accepted for callers that name the points' centre; it is not needed."""
+        be its nearest only (:func:`_tile_candidates`): the same values, exactly."""
         p = np.asarray(p, dtype=float)
         walls = np.minimum(p - self._low, self._high - p).min(axis=-1)
         if not len(self._radii):
@@ -250,8 +249,7 @@ class ClearanceCheck:
             Pb = swept(self.model, xb, B, ub_prev, self.dt, n)  # (M, B, n, 3)
             parts.append(Pb[..., :2].reshape(M, -1))
             xb, ub_prev = Pb[..., -1, :], B
-        clear = self.clearance(np.concatenate(parts, axis=1).reshape(M, -1, 2),
-                               near=x[:2])  # one call
+        clear = self.clearance(np.concatenate(parts, axis=1).reshape(M, -1, 2))  # one call
         step = clear[:, :n] - bound[:n]
         backup = (clear[:, n:].reshape(M, o.backup_steps, nb, n).transpose(0, 2, 1, 3)
                   .reshape(M, nb, -1) - bound[n:])
