@@ -32,9 +32,10 @@ ROWS = [
     (0.9, 40, 20, 2, False, 108.90, 72.1),
     (0.9, 10, 10, 10, True, 115.91, 68.8),
 ]
-# The report's method: no margin, no chance tightening (the project's additions).
+# The report's method: no margin, no chance tightening, its Euclidean terminal cost (the
+# project's additions off).
 REPORT_CEC = (("cec.horizon", 10), ("cec.margin", 0.0), ("cec.chance_eps", 0.0),
-              ("cec.solver", "ipopt"))
+              ("cec.solver", "ipopt"), ("cec.cost_to_go", "euclidean"))
 
 
 def spec_for(row, seeds, noise):

@@ -143,10 +143,13 @@ def test_per_scenario_ratio_of_cec_to_gpi_from_rows():
     assert pairs["a"]["cec_over_gpi"] == pytest.approx(2.0)
     assert pairs["b"]["cec_over_gpi"] == pytest.approx(0.5)
     assert pairs["b"]["runs_with_collision"] == {"cec": 1, "gpi": 0}
+    assert pairs["a"]["seed_spread"] == {"cec": pytest.approx(50.0 / 30.0), "gpi": 1.0}
+    assert pairs["b"]["seed_spread"]["cec"] == pytest.approx(1.4)
     table = per_scenario_table(list(pairs.values()))
     assert "| kinematic | off | a | 40.0 | 20.0 | 2.00 |" in table
     assert "| kinematic | off | b | 12.0 (1 hit) | 24.0 | 0.50 |" in table
     assert "CEC / GPI median 1.25, mean 1.25, max 2.00; CEC better on 1 of 2" in table
+    assert "seed spread (max/min) CEC worst 1.67 (a), GPI worst 1.00 (b)" in table
     assert per_scenario([r for r in rows if r["controller"] == "gpi"]) == []
 
 

@@ -74,7 +74,7 @@ def test_report_table_row_reproduced_within_two_percent(gamma, q, Q, R, printed)
     sc = load_scenario("report", {"cost.gamma": gamma, "cost.q": q, "cost.Q": Q,
                                   "cost.R": R})
     result, controller = run_cec(sc, noise=False, horizon=10, margin=0.0, chance_eps=0.0,
-                                 solver="ipopt", max_iter=3000)
+                                 solver="ipopt", max_iter=3000, cost_to_go="euclidean")
     assert controller.solver_failures == 0
     assert abs(result.metrics["seed_error"] / printed - 1.0) <= 0.02, result.metrics
 

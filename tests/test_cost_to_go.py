@@ -19,6 +19,7 @@ from tracking.controllers.gpi.policy_file import PolicyData
 from tracking.core.errors import OptionError
 from tracking.experiments.run import run
 from tracking.plants.kinematic import KinematicSimulator
+from tracking.problem.generate import generate_one
 from tracking.problem.scenario import load_scenario
 
 # A 1.5 m circle whose right side runs up between two obstacles 0.25 m apart: CEC's
@@ -123,6 +124,55 @@ obstacles = [[0.0, 0.0, 1.0]]
     # A detour under DETOUR (round the obstacle's side): no target either.
     side = np.array([1.25, 1.2])
     assert not geo.visible(p, side) and geo.target(p, side) is None
+    assert geo.target(p, side, detour=0.0) is not None  # guided when any detour counts
+
+
+def test_a_reference_inside_an_obstacle_seen_from_its_side_gets_no_virtual_target(
+        write_scenario):
+    """The reference may run through an obstacle (the default scenario's passes 0.3 m
+    inside one). Seen from the side it passes, the Euclidean cost already pulls the plan
+    to the obstacle's edge: the line of sight is taken to the reference's nearest free
+    point, and a plan's point inside the obstacle (its unconstrained last stage) at its
+    edge. Past the obstacle's centre, the way round is long again and guided."""
+    sc = load_scenario(write_scenario("""
+name = "one"
+[arena]
+obstacles = [[0.0, 0.0, 1.0]]
+"""))
+    geo = Geodesic(sc, 0.2, resolution=0.05)
+    R = 1.2
+    inside = np.array([[0.3, -0.9], [0.0, 0.0], [5.0, 0.0]])
+    free = geo.free_points(inside)
+    assert np.hypot(*free[0]) == pytest.approx(R)  # pushed radially to the edge ...
+    assert free[0] / np.hypot(*free[0]) == pytest.approx(inside[0] / np.hypot(*inside[0]))
+    assert geo._free(free).all()  # ... every point lands in the free space
+    assert free[2] == pytest.approx([geo.hi[0], 0.0])  # past a wall: into the box
+    assert geo.free_points(np.array([[2.0, 0.5]]))[0] == pytest.approx([2.0, 0.5])
+    plan = np.array([[0.6, -1.3], [0.2, -1.1]])  # the second inside the inflated circle
+    refs = np.array([[0.2, -0.9], [-0.2, -0.9]])  # the reference through the obstacle
+    assert not geo.visible(plan, refs).any()  # blocked, taken literally
+    assert np.all(geo.offsets(plan, refs) == 0)  # but seen from its side: not guided
+    behind = np.array([[0.0, 0.9]])  # inside too, but on the far side
+    assert geo.target(np.array([0.0, -1.5]), behind[0]) is not None
+
+
+def test_cec_tracks_a_figure_eight_through_an_obstacle_within_1_2x_gpi():
+    """Issue 18's family: a small obstacle on a figure-eight's crossing, noise off. The
+    default (geodesic) cost-to-go leads CEC round the obstacle to the reference behind it:
+    its tracking_error is within 1.2x GPI's and better than the Euclidean cost's (measured
+    on this draw: 26.7, GPI 30.5, Euclidean 41.8)."""
+    sc = generate_one(77, 3, "crossing").scenario
+    assert CecOptions().cost_to_go == "geodesic"
+
+    def error(name, options=None):
+        result = run(sc, KinematicSimulator(sc, noise=False), make_controller(name, options),
+                     seed=0)
+        assert result.metrics["collisions"] == 0
+        return result.metrics["tracking_error"]
+
+    cec, gpi = error("cec"), error("gpi")
+    assert cec <= 1.2 * gpi
+    assert cec < error("cec", {"cost_to_go": "euclidean"})
 
 
 def _fake_policy(fn) -> PolicyData:
@@ -159,6 +209,8 @@ def test_cost_to_go_options_run_and_bad_ones_are_refused(write_scenario):
         CecOptions(cost_to_go="dijkstra")
     with pytest.raises(OptionError, match="guidance_resolution"):
         CecOptions(guidance_resolution=0.0)
+    with pytest.raises(OptionError, match="guidance_detour"):
+        CecOptions(guidance_detour=-0.1)
     sc = load_scenario("lissajous", {"time.duration": 8.0})
     for kind in ("geodesic", "gpi"):
         ctrl = make_controller("cec", {"cost_to_go": kind})

@@ -43,8 +43,8 @@ The package, in the order a step uses it: :mod:`.options` (``CecOptions``),
 :mod:`.problem` (the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy:
 solver choice, warm start, retries, rescue, fallback), :mod:`.recovery` (the escape, the
 veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
-:mod:`.guidance` (the geodesic cost-to-go) and :mod:`.cost_to_go` (GPI's value as the
-terminal cost) are the optional ``cost_to_go`` settings; :mod:`.stagewise` orders the NLP
+:mod:`.guidance` (the geodesic cost-to-go, the default ``cost_to_go``) and
+:mod:`.cost_to_go` (GPI's value as the terminal cost, an option); :mod:`.stagewise` orders the NLP
 stage by stage for FATROP; :mod:`.compiled` writes the NLP's functions as C, compiles and
 caches them on disk (``codegen=auto``, the default, compiles FATROP's: ~30 s once per new
 problem shape on MuJoCo, ~2 s on the Euler step).

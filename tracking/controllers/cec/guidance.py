@@ -12,7 +12,12 @@ r̃_t in place of r_t wherever the straight line from the plan to r_t is blocked
 so ‖p − r̃_t‖ equals the geodesic distance D(p) at the plan's p_t and grows with it along
 the path's first leg: the cost pulls the plan around the obstacle, on the side the
 shortest path takes. Where the line of sight is clear, r̃_t = r_t and the cost is the
-report's, exactly.
+report's, exactly. The line of sight is taken between the free space's nearest points to
+p_t and r_t (within the grid's resolution): a reference that runs through an obstacle,
+seen from the side it passes, leaves the cost Euclidean, which already pulls the plan to
+the obstacle's edge. Taken literally, those views were blocked on the default scenario,
+whose reference passes 0.3 m inside an obstacle, and 4-6 guided steps a run cost 4.8 % of
+its tracking on MuJoCo (seeds 0-4, measured); with the nearest points, none is guided.
 
 The distances come from Dijkstra (``scipy.sparse.csgraph``) on a grid of the free space
 (``resolution`` apart, 16 neighbours: a path's length is within ~3 % of the Euclidean),
@@ -50,7 +55,7 @@ class Geodesic:
         self.pad = r = float(pad)
         xmin, xmax, ymin, ymax = arena.bounds
         self.lo = np.array([xmin + r, ymin + r])
-        hi = np.array([xmax - r, ymax - r])
+        self.hi = hi = np.array([xmax - r, ymax - r])
         self.shape = nx, ny = tuple(int(n) + 1 for n in np.floor((hi - self.lo) / h))
         obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
         self.centers, self.radii = obs[:, :2], obs[:, 2] + r
@@ -110,8 +115,9 @@ class Geodesic:
             got = self._fields[source] = (dist.astype(np.float32), pred.astype(np.int32))
         return got
 
-    def visible(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Whether each segment a→b (..., 2) misses every inflated obstacle."""
+    def visible(self, a: np.ndarray, b: np.ndarray, slack: float = 0.0) -> np.ndarray:
+        """Whether each segment a→b (..., 2) misses every inflated obstacle (by more than
+        −``slack``: a chord between two points of an obstacle's edge cuts it by its sag)."""
         a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
         if not len(self.radii):
             return np.ones(a.shape[:-1], bool)
@@ -120,13 +126,36 @@ class Geodesic:
         den = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
         s = np.clip(np.sum(ac * ab, axis=-1) / den, 0.0, 1.0)
         near = np.linalg.norm(ac - s[..., None] * ab, axis=-1)
-        return np.all(near >= self.radii * (1.0 - 1e-9), axis=-1)
+        return np.all(near >= self.radii * (1.0 - 1e-9) - slack, axis=-1)
 
-    def target(self, p: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    def free_points(self, r: np.ndarray) -> np.ndarray:
+        """The nearest points of the free space to the points ``r`` (k, 2): ``r`` itself
+        where free; else pushed radially out of the one inflated obstacle it is in (the
+        exact nearest point) and into the walls' box; the free grid cell nearest it where
+        that lands in another obstacle (overlapping ones)."""
+        q = np.clip(np.array(r, float).reshape(-1, 2), self.lo, self.hi)
+        if len(self.radii):
+            off = q[:, None, :] - self.centers
+            dist = np.linalg.norm(off, axis=-1)
+            inside = dist < self.radii
+            for i, j in zip(*np.nonzero(inside), strict=True):
+                u = off[i, j] / dist[i, j] if dist[i, j] > 1e-12 else np.array([1.0, 0.0])
+                q[i] = self.centers[j] + u * self.radii[j] * (1.0 + 1e-9)
+            q = np.clip(q, self.lo, self.hi)
+            for i in np.flatnonzero(~self._free(q)):
+                q[i] = self.points.reshape(-1, 2)[self.cell(q[i])]
+        return q
+
+    def target(self, p: np.ndarray, r: np.ndarray, detour: float = DETOUR
+               ) -> np.ndarray | None:
         """The virtual target r̃ for the plan's point ``p`` and the reference point ``r``
-        (module docstring), or None where the straight line p→r is clear (or p cannot
-        reach r: no path leads there)."""
-        if self.visible(p, r):
+        (module docstring), or None where the straight line between their nearest free
+        points is clear within the grid's resolution (or p cannot reach r: no path leads
+        there), or where the way round is less than ``detour`` longer than the straight
+        line. A plan's point inside an obstacle (its last, unconstrained stage) is taken
+        at the obstacle's edge."""
+        p, r = self.free_points(np.stack([p, r]))
+        if self.visible(p, r, self.h):
             return None
         src = self.cell(r)
         dist, pred = self.field(src)
@@ -147,17 +176,20 @@ class Geodesic:
             if leg < 1e-9:
                 return None
         rest = float(dist[path[k]]) + float(np.linalg.norm(r - nodes[-1]))
-        if leg + rest < (1.0 + DETOUR) * float(np.linalg.norm(r - p)) + self.h:
+        if leg + rest < (1.0 + detour) * float(np.linalg.norm(r - p)) + self.h:
             return None  # a small detour: the Euclidean cost's gradient goes round it
         return p + (w - p) / leg * (leg + rest)
 
-    def offsets(self, plan: np.ndarray, refs: np.ndarray) -> np.ndarray:
+    def offsets(self, plan: np.ndarray, refs: np.ndarray, detour: float = DETOUR
+                ) -> np.ndarray:
         """r_t − r̃_t (T, 2) for the plan's points (T, 2) and the reference points (T, 2):
-        zero where the line of sight is clear."""
+        zero where the line of sight to the reference's nearest free point is clear (a
+        reference inside an obstacle, seen from the side it passes, pulls the plan to the
+        obstacle's edge as the Euclidean cost does)."""
         out = np.zeros((len(refs), 2))
-        blocked = ~self.visible(plan, refs)
+        blocked = ~self.visible(self.free_points(plan), self.free_points(refs), self.h)
         for t in np.flatnonzero(blocked):
-            tgt = self.target(plan[t], refs[t])
+            tgt = self.target(plan[t], refs[t], detour)
             if tgt is not None:
                 out[t] = refs[t] - tgt
         return out

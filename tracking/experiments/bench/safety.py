@@ -210,9 +210,10 @@ def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
 
 
 def per_scenario(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per plant, filter setting and scenario: each controller's mean tracking_error and
-    runs with a collision over the seeds, and CEC's mean over GPI's (``cec_over_gpi``)
-    where both ran; empty when only one controller ran."""
+    """Per plant, filter setting and scenario: each controller's mean tracking_error, its
+    seed spread (the largest over the smallest, over the seeds; None with one seed or a
+    zero) and runs with a collision, and CEC's mean over GPI's (``cec_over_gpi``) where
+    both ran; empty when only one controller ran."""
     groups: dict[tuple, dict[str, list[dict[str, Any]]]] = {}
     for r in rows:
         if r.get("status") == "ok":
@@ -225,12 +226,21 @@ def per_scenario(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         means = {c: statistics.fmean(float(r["tracking_error"]) for r in rs)
                  for c, rs in sorted(by_ctrl.items())}
         hits = {c: sum(r["collisions"] > 0 for r in rs) for c, rs in sorted(by_ctrl.items())}
+        spread = {c: _spread([float(r["tracking_error"]) for r in rs])
+                  for c, rs in sorted(by_ctrl.items())}
         ratio = (means["cec"] / means["gpi"] if "cec" in means and means.get("gpi")
                  else None)
         out.append({"sim": sim, "filter": filt, "scenario": scenario,
-                    "mean_tracking_error": means, "runs_with_collision": hits,
-                    "cec_over_gpi": ratio})
+                    "mean_tracking_error": means, "seed_spread": spread,
+                    "runs_with_collision": hits, "cec_over_gpi": ratio})
     return out
+
+
+def _spread(values: list[float]) -> float | None:
+    """max / min of ``values`` (None for fewer than two, or a minimum of 0)."""
+    if len(values) < 2 or min(values) <= 0:
+        return None
+    return max(values) / min(values)
 
 
 def per_scenario_table(pairs: Sequence[dict[str, Any]]) -> str:
@@ -257,8 +267,22 @@ def per_scenario_table(pairs: Sequence[dict[str, Any]]) -> str:
                 lines.append(f"\n{sim}, filter {filt}: CEC / GPI median "
                              f"{statistics.median(rs):.2f}, mean {statistics.fmean(rs):.2f}, "
                              f"max {max(rs):.2f}; CEC better on {sum(r < 1 for r in rs)} "
-                             f"of {len(rs)} scenarios")
+                             f"of {len(rs)} scenarios{_worst_spread(pairs, sim, filt)}")
     return "\n".join(lines)
+
+
+def _worst_spread(pairs: Sequence[dict[str, Any]], sim: str, filt: str) -> str:
+    """"; seed spread (max/min) CEC worst X (scenario), GPI worst Y (scenario)" for one
+    plant and filter setting, or "" with one seed."""
+    parts = []
+    for c in ("cec", "gpi"):
+        got = [(p["seed_spread"][c], p["scenario"]) for p in pairs
+               if (p["sim"], p["filter"]) == (sim, filt)
+               and p["seed_spread"].get(c) is not None]
+        if got:
+            worst, where = max(got)
+            parts.append(f"{c.upper()} worst {worst:.2f} ({where})")
+    return "; seed spread (max/min) " + ", ".join(parts) if parts else ""
 
 
 def result_json(bench: SafetyBench, summary: list[dict[str, Any]],
