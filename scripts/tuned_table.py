@@ -28,7 +28,7 @@ BEFORE = (
     ("cost.Q", 10.0), ("cost.q", 10.0), ("cost.R", 1.0), ("cost.gamma", 0.9),
     ("cost.heading", "report"),
     ("cec.horizon", 10), ("cec.margin", 0.15), ("cec.chance_eps", 0.0),
-    ("gpi.margin", 0.0),
+    ("cec.cost_to_go", "euclidean"), ("gpi.margin", 0.0),
 )
 HELD_OUT = slice(15, None)  # the regression set's files 15..29
 
