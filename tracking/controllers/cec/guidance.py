@@ -123,10 +123,11 @@ class Geodesic:
             return np.ones(a.shape[:-1], bool)
         ab = (b - a)[..., None, :]
         ac = self.centers - a[..., None, :]
-        den = np.maximum(np.sum(ab * ab, axis=-1), 1e-18)
-        s = np.clip(np.sum(ac * ab, axis=-1) / den, 0.0, 1.0)
-        near = np.linalg.norm(ac - s[..., None] * ab, axis=-1)
-        return np.all(near >= self.radii * (1.0 - 1e-9) - slack, axis=-1)
+        den = np.maximum((ab * ab).sum(axis=-1), 1e-18)
+        s = np.clip((ac * ab).sum(axis=-1) / den, 0.0, 1.0)
+        d = ac - s[..., None] * ab
+        reach = np.maximum(self.radii * (1.0 - 1e-9) - slack, 0.0)  # squared below
+        return np.all((d * d).sum(axis=-1) >= reach * reach, axis=-1)
 
     def free_points(self, r: np.ndarray) -> np.ndarray:
         """The nearest points of the free space to the points ``r`` (k, 2): ``r`` itself
@@ -136,8 +137,10 @@ class Geodesic:
         q = np.clip(np.array(r, float).reshape(-1, 2), self.lo, self.hi)
         if len(self.radii):
             off = q[:, None, :] - self.centers
-            dist = np.linalg.norm(off, axis=-1)
+            dist = np.sqrt(np.einsum("kij,kij->ki", off, off))
             inside = dist < self.radii
+            if not inside.any():  # in the walls' box and outside every obstacle: free
+                return q
             for i, j in zip(*np.nonzero(inside), strict=True):
                 u = off[i, j] / dist[i, j] if dist[i, j] > 1e-12 else np.array([1.0, 0.0])
                 q[i] = self.centers[j] + u * self.radii[j] * (1.0 + 1e-9)
@@ -187,8 +190,18 @@ class Geodesic:
         reference inside an obstacle, seen from the side it passes, pulls the plan to the
         obstacle's edge as the Euclidean cost does)."""
         out = np.zeros((len(refs), 2))
-        blocked = ~self.visible(self.free_points(plan), self.free_points(refs), self.h)
-        for t in np.flatnonzero(blocked):
+        if not len(self.radii):
+            return out
+        q = self.free_points(np.concatenate([plan, refs]))  # one call for both
+        a, b = q[:len(plan)], q[len(plan):]
+        # A segment stays within its length of its start: only an obstacle nearer than
+        # that can block it (most steps: none, and no segment is tested).
+        length = np.sqrt(((b - a) ** 2).sum(axis=-1))
+        off = a[:, None, :] - self.centers
+        gap = np.sqrt(np.einsum("kij,kij->ki", off, off)) - (self.radii - self.h)
+        maybe = np.flatnonzero((gap <= length[:, None]).any(axis=1))
+        blocked = maybe[~self.visible(a[maybe], b[maybe], self.h)] if len(maybe) else maybe
+        for t in blocked:
             tgt = self.target(plan[t], refs[t], detour)
             if tgt is not None:
                 out[t] = refs[t] - tgt
