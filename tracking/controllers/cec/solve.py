@@ -32,12 +32,20 @@ RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_i
 QP_MAX_ITER = 100
 # FATROP at a warm start: the previous solution is near the new one, so a small barrier
 # parameter and bound push start there (2.0 against 2.6 ms a step on recorded MuJoCo
-# states, compiled; 1e-4 and 1e-5 failed more warm solves on gen-11-006, measured); a
-# cold start keeps FATROP's defaults, with more iterations (FATROP_COLD_ITER: at 30,
+# states, compiled). The barrier's start is the model's (FATROP_WARM_MU, else
+# FATROP_WARM's), measured noise on, seeds 0-4 unless said:
+# * the identified model 1e-3: at 1e-4 gen-11-006 tracked 82.9 against 71.6, with 55
+#   retried warm solves against 42 (the default scenario the same, 53.1);
+# * the Euler model 1e-4: the default scenario 44.8 against 46.1 (seeds 0-19; at 1e-3 two
+#   sharp turns a lap took another local optimum than IPOPT's, 1e-2 and 1e-5 as 1e-4),
+#   regression set 39.9 against 40.0 (136 retries against 159), held-out 33.7 both (87
+#   against 98), 8 % fewer iterations a solve.
+# A cold start keeps FATROP's defaults, with more iterations (FATROP_COLD_ITER: at 30,
 # 3-7 IPOPT rescues a run there, at 100 none). Its tolerance is FATROP's own
 # measure: at 1e-4 its plans cost 0.1-0.4 % more than IPOPT's at 1e-4 (the default tol),
 # at 1e-6 0.03 % less (measured on the same states).
 FATROP_WARM = {"mu_init": 1e-3, "bound_push": 1e-6}
+FATROP_WARM_MU = {"euler": 1e-4}  # by PlantModel.name
 FATROP_TOL = 1e-6
 FATROP_COLD_ITER = 100
 # FATROP's return flag after its iteration limit. A cold start's iterate there is usable
@@ -157,8 +165,10 @@ class CecSolvers:
         """FATROP on the stage-ordered NLP, its structure given (``manual``); from a
         ``warm`` start or not (the same compiled library either way)."""
         st = self.stagewise
-        fatrop = {"print_level": 0, "max_iter": options.max_iter, "tol": FATROP_TOL,
-                  **(FATROP_WARM if warm else {})}
+        fatrop = {"print_level": 0, "max_iter": options.max_iter, "tol": FATROP_TOL}
+        if warm:
+            mu = FATROP_WARM_MU.get(self.problem.model.name, FATROP_WARM["mu_init"])
+            fatrop.update({**FATROP_WARM, "mu_init": mu})
         return self._nlpsol("cec_fatrop_warm" if warm else "cec_fatrop", "fatrop", {
             "structure_detection": "manual", **st.structure, "equality": st.equality,
             "print_time": False, "fatrop": fatrop}, source=st)
