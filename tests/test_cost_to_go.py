@@ -156,6 +156,54 @@ obstacles = [[0.0, 0.0, 1.0]]
     assert geo.target(np.array([0.0, -1.5]), behind[0]) is not None
 
 
+def test_a_plan_pressed_against_an_obstacle_is_guided_round_it(write_scenario):
+    """A plan's point at an obstacle's edge with the reference far behind it: the way round
+    is under DETOUR longer (24 %), but it leaves at a right angle to the straight line,
+    where the Euclidean gradient points into the obstacle and the plan stalls. With
+    ``guidance_angle`` the point gets a virtual target along that first leg; far from the
+    obstacle, where the way round turns less than the angle, it does not."""
+    sc = load_scenario(write_scenario("""
+name = "one"
+[arena]
+obstacles = [[0.0, 0.0, 1.0]]
+"""))
+    geo = Geodesic(sc, 0.2, resolution=0.05)
+    p, r = np.array([0.0, -1.21]), np.array([0.0, 2.7])
+    assert not geo.visible(p, r)
+    assert geo.target(p, r) is None  # angle 180 (off): a small detour, Euclidean
+    target = geo.target(p, r, angle=45.0)
+    assert target is not None
+    leg = (target - p) / np.linalg.norm(target - p)
+    assert abs(leg[1]) < math.cos(math.radians(45.0))  # along the edge, not at r
+    far = np.array([0.0, -2.7])  # the way round turns asin(1.2 / 2.7) = 26 deg here
+    assert not geo.visible(far, r)
+    assert geo.target(far, r, angle=45.0) is None
+    assert geo.target(far, r, angle=20.0) is not None
+    offsets = geo.offsets(np.array([p, far]), np.array([r, r]), angle=45.0)
+    assert np.any(offsets[0] != 0) and np.all(offsets[1] == 0)
+
+
+def test_guidance_angle_ends_a_stall_behind_an_obstacle_on_mujoco():
+    """Held-out mixed-18-022 on MuJoCo, seed 4: at 45 s the plan is pressed against the
+    0.25 m obstacle of the figure-eight's lower lobe with the reference behind it. The way
+    round is under DETOUR longer, so the default (``guidance_angle`` 180, off) leaves the
+    cost Euclidean, whose gradient points into the obstacle, and the robot turns on the
+    spot behind it (tracking_error 136.5, measured). At 30 degrees the first leg's angle
+    guides it round (27.8, as the other seeds track)."""
+    from tracking.plants import make_simulator, plant_scenario
+
+    sc = plant_scenario("mujoco", load_scenario("tracking/scenarios/held-out/mixed-18-022.toml"))
+
+    def error(angle):
+        r = run(sc, make_simulator("mujoco", sc, noise=True),
+                make_controller("cec", {"guidance_angle": angle}), seed=4)
+        assert r.metrics["collisions"] == 0
+        return r.metrics["tracking_error"]
+
+    stalled, guided = error(180.0), error(30.0)
+    assert guided < 45.0 < 100.0 < stalled
+
+
 def test_cec_tracks_a_figure_eight_through_an_obstacle_within_1_2x_gpi():
     """Issue 18's family: a small obstacle on a figure-eight's crossing, noise off. The
     default (geodesic) cost-to-go leads CEC round the obstacle to the reference behind it:
@@ -211,6 +259,9 @@ def test_cost_to_go_options_run_and_bad_ones_are_refused(write_scenario):
         CecOptions(guidance_resolution=0.0)
     with pytest.raises(OptionError, match="guidance_detour"):
         CecOptions(guidance_detour=-0.1)
+    for bad in (-1.0, 181.0, float("nan")):
+        with pytest.raises(OptionError, match="guidance_angle"):
+            CecOptions(guidance_angle=bad)
     sc = load_scenario("lissajous", {"time.duration": 8.0})
     for kind in ("geodesic", "gpi"):
         ctrl = make_controller("cec", {"cost_to_go": kind})

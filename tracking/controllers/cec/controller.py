@@ -100,7 +100,8 @@ class CecController(Controller):
             plan = self._plan[np.minimum(np.arange(2, T + 2), T)]
         else:
             plan = np.tile(state[:2], (T, 1))
-        d = self.geodesic.offsets(plan, ref[1:, :2], self.options.guidance_detour)
+        d = self.geodesic.offsets(plan, ref[1:, :2], self.options.guidance_detour,
+                                  self.options.guidance_angle)
         self.guided_steps += bool(np.any(d))
         return d
 

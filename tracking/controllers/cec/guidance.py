@@ -149,8 +149,8 @@ class Geodesic:
                 q[i] = self.points.reshape(-1, 2)[self.cell(q[i])]
         return q
 
-    def target(self, p: np.ndarray, r: np.ndarray, detour: float = DETOUR
-               ) -> np.ndarray | None:
+    def target(self, p: np.ndarray, r: np.ndarray, detour: float = DETOUR,
+               angle: float = 180.0) -> np.ndarray | None:
         """The virtual target r̃ for the plan's point ``p`` and the reference point ``r``
         (module docstring), or None where the straight line between their nearest free
         points is clear within the grid's resolution (or p cannot reach r: no path leads
@@ -179,12 +179,15 @@ class Geodesic:
             if leg < 1e-9:
                 return None
         rest = float(dist[path[k]]) + float(np.linalg.norm(r - nodes[-1]))
-        if leg + rest < (1.0 + detour) * float(np.linalg.norm(r - p)) + self.h:
-            return None  # a small detour: the Euclidean cost's gradient goes round it
+        straight = float(np.linalg.norm(r - p))
+        turn = float(np.dot(w - p, r - p)) / max(leg * straight, 1e-12)
+        if (leg + rest < (1.0 + detour) * straight + self.h
+                and turn > np.cos(np.radians(angle))):
+            return None  # a small detour ahead: the Euclidean cost's gradient goes round it
         return p + (w - p) / leg * (leg + rest)
 
-    def offsets(self, plan: np.ndarray, refs: np.ndarray, detour: float = DETOUR
-                ) -> np.ndarray:
+    def offsets(self, plan: np.ndarray, refs: np.ndarray, detour: float = DETOUR,
+                angle: float = 180.0) -> np.ndarray:
         """r_t − r̃_t (T, 2) for the plan's points (T, 2) and the reference points (T, 2):
         zero where the line of sight to the reference's nearest free point is clear (a
         reference inside an obstacle, seen from the side it passes, pulls the plan to the
@@ -202,7 +205,7 @@ class Geodesic:
         maybe = np.flatnonzero((gap <= length[:, None]).any(axis=1))
         blocked = maybe[~self.visible(a[maybe], b[maybe], self.h)] if len(maybe) else maybe
         for t in blocked:
-            tgt = self.target(plan[t], refs[t], detour)
+            tgt = self.target(plan[t], refs[t], detour, angle)
             if tgt is not None:
                 out[t] = refs[t] - tgt
         return out

@@ -74,6 +74,10 @@ class CecOptions:
     # A virtual target only where the way round is this much longer than the straight line
     # (a share of it); shorter detours are left to the Euclidean cost's gradient.
     guidance_detour: float = 0.3
+    # ... or where the way round leaves at more than this angle [deg] from the straight
+    # line: a plan pressed against an obstacle with the reference behind it, where the
+    # Euclidean gradient points into the obstacle, however short the detour (180: off).
+    guidance_angle: float = 180.0
     # Obstacles the NLP constrains at each step: the nearest this many to the robot (all of
     # them when there are no more); the first step is checked against every one (veto).
     max_obstacles: int = 8
@@ -115,6 +119,9 @@ class CecOptions:
         if not (np.isfinite(self.guidance_detour) and self.guidance_detour >= 0):
             raise OptionError("guidance_detour", f"must be a finite number >= 0, "
                               f"got {self.guidance_detour}")
+        if not (np.isfinite(self.guidance_angle) and 0 <= self.guidance_angle <= 180):
+            raise OptionError("guidance_angle", f"must be an angle in degrees in [0, 180], "
+                              f"got {self.guidance_angle}")
         if self.max_obstacles < 1:
             raise OptionError("max_obstacles", f"must be >= 1, got {self.max_obstacles}")
         if self.max_iter < 1:
