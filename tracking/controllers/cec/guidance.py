@@ -155,11 +155,17 @@ class Geodesic:
         (module docstring), or None where the straight line between their nearest free
         points is clear within the grid's resolution (or p cannot reach r: no path leads
         there), or where the way round is less than ``detour`` longer than the straight
-        line. A plan's point inside an obstacle (its last, unconstrained stage) is taken
-        at the obstacle's edge."""
+        line and its first leg turns less than ``angle`` degrees from it. A plan's point
+        inside an obstacle (its last, unconstrained stage) is taken at the obstacle's
+        edge."""
         p, r = self.free_points(np.stack([p, r]))
         if self.visible(p, r, self.h):
             return None
+        return self._round(p, r, detour, angle)
+
+    def _round(self, p: np.ndarray, r: np.ndarray, detour: float, angle: float
+               ) -> np.ndarray | None:
+        """:meth:`target` for free points ``p`` and ``r`` whose view is blocked."""
         src = self.cell(r)
         dist, pred = self.field(src)
         start = self.cell(p)
@@ -204,8 +210,8 @@ class Geodesic:
         gap = np.sqrt(np.einsum("kij,kij->ki", off, off)) - (self.radii - self.h)
         maybe = np.flatnonzero((gap <= length[:, None]).any(axis=1))
         blocked = maybe[~self.visible(a[maybe], b[maybe], self.h)] if len(maybe) else maybe
-        for t in blocked:
-            tgt = self.target(plan[t], refs[t], detour, angle)
+        for t in blocked:  # their free points are a[t], b[t], already known blocked
+            tgt = self._round(a[t], b[t], detour, angle)
             if tgt is not None:
                 out[t] = refs[t] - tgt
         return out
