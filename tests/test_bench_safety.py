@@ -39,18 +39,18 @@ def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_
                             "baseline,cec", "--sims", "kinematic", "--seeds", "0-1", "--set",
                             "time.duration=8", "--workers", "1", "--json", out)
     assert code == 0, err
-    assert "| kinematic | cec | sampled |" in stdout
+    assert "| kinematic | cec | probability |" in stdout  # the default filter
     data = json.loads(out.read_text())
     assert data["scenarios"] == [f"{n}.toml" for n in SUBSET] and data["failed"] == []
     recs = {(r["controller"], r["filter"]): r for r in data["summary"]}
-    assert set(recs) == {("baseline", "off"), ("baseline", "sampled"), ("cec", "off"),
-                         ("cec", "sampled")}
+    assert set(recs) == {("baseline", "off"), ("baseline", "probability"), ("cec", "off"),
+                         ("cec", "probability")}
     for r in recs.values():
         assert r["runs"] == 6 and r["failed_runs"] == 0
         assert r["runs_with_collision"] <= r["collision_steps"]
     assert recs["baseline", "off"]["ratio_to_baseline"] == pytest.approx(1.0)
     assert recs["baseline", "off"]["interventions"] == 0
-    assert "filter_overhead_ms" in recs["cec", "sampled"]
+    assert "filter_overhead_ms" in recs["cec", "probability"]
     # the figures are those of the runs themselves
     te, worst = [], np.inf
     for name in SUBSET:
@@ -64,9 +64,11 @@ def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_
 
 
 def test_bench_safety_generates_its_scenarios_on_request(cli):
+    # --filter on: the filter of safety.method (the sampled one here: nothing to compute)
     code, stdout, err = cli("bench", "safety", "--generate", "2", "--controllers", "baseline",
                             "--sims", "kinematic,mujoco", "--seeds", "0", "--filter", "on",
-                            "--set", "time.duration=3", "--workers", "1")
+                            "--set", "time.duration=3", "--set", "safety.method=sampled",
+                            "--workers", "1")
     assert code == 0, err
     assert "2 generated (seed 0)" in stdout
     assert "| mujoco | baseline | sampled | 2 |" in stdout
@@ -106,7 +108,7 @@ def test_bench_safety_puts_every_filter_side_by_side(cli, subset, tmp_path):
     from tracking.experiments.bench.safety import parse_filters
 
     assert parse_filters("both", (("safety.method", "kernel"),)) == ("off", "kernel")
-    assert parse_filters("on") == ("sampled",)
+    assert parse_filters("on") == ("probability",)  # the default method
 
 
 def test_summary_counts_collisions_and_ratios_from_rows():

@@ -9,7 +9,6 @@ import pytest
 
 from tracking.controllers import make_controller
 from tracking.controllers.gpi import controller as gpi_controller
-from tracking.controllers.gpi import expect
 from tracking.core import codegen
 from tracking.experiments.run import run
 from tracking.plants import make_simulator, plant_scenario
@@ -29,9 +28,9 @@ def compiling():
         pytest.skip("no C compiler on PATH: the compiled path cannot be built here")
     with pytest.MonkeyPatch.context() as mp:
         mp.delenv(codegen.SWITCH_ENV, raising=False)
-        expect._library.cache_clear()
+        codegen.compiled_library.cache_clear()
         yield
-    expect._library.cache_clear()
+    codegen.compiled_library.cache_clear()
 
 
 @pytest.fixture(scope="module")

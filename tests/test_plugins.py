@@ -166,7 +166,8 @@ def test_a_module_path_takes_its_class_name_as_namespace(broken, monkeypatch):
     sc = load_scenario("lissajous", {"time.duration": 10})
     alone = run(sc, make_simulator("kinematic", sc), make_controller(spec), seed=0)
     filtered = make_controller(spec, {"lookahead": 2}, {"filter": True})
-    assert type(filtered).__name__ == "SafetyFilter" and filtered.name == "pure_pursuit"
+    # (the default filter: safety.method = probability)
+    assert type(filtered).__name__ == "ProbabilityFilter" and filtered.name == "pure_pursuit"
     res = run(sc, make_simulator("kinematic", sc), filtered, seed=0)
     assert res.controller == alone.controller == "pure_pursuit"
     assert res.counters["interventions"] > 0 and alone.metrics["collisions"] > 0

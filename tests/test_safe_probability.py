@@ -154,3 +154,26 @@ def test_one_pose_lookup_is_the_arrays(safe):
     many = safe.value(y, np.zeros(500, dtype=int))
     assert [safe.value_one(q, 0) for q in y] == list(many)
     assert (many == 0).any() and (many > 0.999).any()  # off the grid and well inside
+
+
+@pytest.mark.parametrize("sim", ["kinematic", "mujoco"])
+def test_compiled_steps_give_numpys_set_to_the_bit(sim, monkeypatch):
+    """The backward step in C (blur, 16-bit gather, swept-path mask, max) and in numpy give
+    the same set, every value to the bit, on both plants (MuJoCo's lagged model with its
+    swept-path masks, on a coarse grid) and with the noise wide enough to spread the blur."""
+    from tracking.core import codegen
+
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler on PATH: the compiled step cannot be built here")
+    monkeypatch.delenv(codegen.SWITCH_ENV, raising=False)
+    codegen.compiled_library.cache_clear()
+    scenario = plant_scenario(sim, load_scenario(SCENARIO, {"noise.sigma": [0.08, 0.05, 0.2]}))
+    model = make_simulator(sim, scenario, noise=False).prediction_model()
+    spec = ProbabilitySpec(cell=0.1, headings=16, prev_v=3, prev_w=3, horizon=4, tol=0.0)
+    fast = compute_probability(scenario, model, spec)
+    slow = compute_probability(scenario, model, spec, compile=False)
+    codegen.compiled_library.cache_clear()
+    assert fast.info["compiled"] and not slow.info["compiled"]
+    assert fast.info["steps"] == slow.info["steps"] == 4
+    assert 0.05 < (fast.W >= LEVEL).mean() < 0.95  # a set with a boundary to get wrong
+    np.testing.assert_array_equal(fast.W, slow.W)

@@ -13,6 +13,10 @@ from tracking.plants import make_simulator
 from tracking.plants.prediction import EulerModel
 from tracking.problem.scenario import load_scenario
 
+# the filter of this module (safety.method = sampled); the default method is the computed
+# probability filter (tests/test_safe_probability.py)
+SAMPLED = {"filter": True, "method": "sampled"}
+
 
 def run_baseline(seed: int, safety: dict | None, scenario=None):
     sc = scenario or load_scenario("lissajous")
@@ -20,9 +24,10 @@ def run_baseline(seed: int, safety: dict | None, scenario=None):
                make_controller("baseline", None, safety), seed=seed)
 
 
-def test_baseline_with_the_filter_drives_the_default_scenario_without_a_collision():
+@pytest.mark.parametrize("method", ["sampled", "probability"])
+def test_baseline_with_the_filter_drives_the_default_scenario_without_a_collision(method):
     off = [run_baseline(s, None) for s in range(5)]
-    on = [run_baseline(s, {"filter": True}) for s in range(20)]
+    on = [run_baseline(s, {"filter": True, "method": method}) for s in range(20)]
     assert sum(r.metrics["collisions"] > 0 for r in off) >= 4  # the baseline knows no obstacles
     assert all(r.metrics["collisions"] == 0 for r in on)
     assert min(r.metrics["min_clearance"] for r in on) > 0.0
@@ -40,15 +45,15 @@ def test_the_filter_keeps_the_blind_baseline_further_out_in_mujoco():
 
     sc = plant_scenario("mujoco", load_scenario("lissajous"))
     for seed in (8, 11, 15, 17):
-        ctrl = make_controller("baseline", None, {"filter": True})
+        ctrl = make_controller("baseline", None, SAMPLED)
         r = run(sc, make_simulator("mujoco", sc, noise=True), ctrl, seed=seed)
         assert r.metrics["collisions"] == 0, seed
         assert r.controller_info["safety"]["margin"] == BLIND_MARGIN > 0
     for name in ("cec", "gpi"):
-        ctrl = make_controller(name, None, {"filter": True})
+        ctrl = make_controller(name, None, SAMPLED)
         ctrl.reset(load_scenario("lissajous"))
         assert ctrl.margin == 0.0 and ctrl.inner.avoids_obstacles
-    fixed = make_controller("baseline", None, {"filter": True, "margin": 0.03})
+    fixed = make_controller("baseline", None, {**SAMPLED, "margin": 0.03})
     fixed.reset(load_scenario("lissajous"))
     assert fixed.margin == 0.03
 
@@ -69,7 +74,7 @@ def test_the_filter_keeps_the_nominal_control_far_from_everything():
     # a slow circle in an empty 20 m arena: nothing is ever within reach
     sc = load_scenario("circle", {"arena.obstacles": [], "arena.bounds": [-10, 10, -10, 10]})
     a = run_baseline(0, None, sc)
-    b = run_baseline(0, {"filter": True}, sc)
+    b = run_baseline(0, SAMPLED, sc)
     assert b.counters["interventions"] == 0
     np.testing.assert_array_equal(a.controls, b.controls)
 
@@ -77,7 +82,7 @@ def test_the_filter_keeps_the_nominal_control_far_from_everything():
 def test_an_intervention_replaces_a_control_that_would_hit_an_obstacle():
     sc = load_scenario("lissajous", {"arena.obstacles": [[1.0, 0.0, 0.3]],
                                      "robot.start": [0.0, 0.0, 0.0]})
-    f = SafetyFilter(make_controller("baseline"), SafetyOptions(filter=True))
+    f = SafetyFilter(make_controller("baseline"), SafetyOptions(filter=True, method="sampled"))
     f.reset(sc, EulerModel())
     state = np.array([0.45, 0.0, 0.0])  # 0.25 m from the obstacle, facing it
     u = f.filter(state, np.array([1.0, 0.0]))  # full speed ahead: 0.5 m in 0.5 s
@@ -94,7 +99,7 @@ def test_the_filter_wraps_cec_and_gpi_and_keeps_their_names(name):
                 "theta_center_spacing": 0.8, "n_v": 2, "n_w": 3, "cache": False}
                if name == "gpi" else None)
     sc = load_scenario("lissajous", {"time.duration": 10.0})
-    ctrl = make_controller(name, options, {"filter": True})
+    ctrl = make_controller(name, options, SAMPLED)
     assert isinstance(ctrl, SafetyFilter) and ctrl.name == name
     result = run(sc, make_simulator("kinematic", sc, noise=True), ctrl, seed=0)
     assert result.controller == name
@@ -115,7 +120,7 @@ def test_the_filters_intervention_reaches_the_wrapped_controller(name):
     own makes it intervene on the default scenario."""
     sc = load_scenario("lissajous", {"time.duration": 40.0})
     ctrl = make_controller(name, GPI_SMALL if name == "gpi" else None,
-                           {"filter": True, "margin": 0.45})
+                           {**SAMPLED, "margin": 0.45})
     seen = []  # (previous command the inner controller starts from, its nominal control)
     inner_act = ctrl.inner.act
 

@@ -56,6 +56,7 @@ from tracking.controllers.kernel_grid import (
     read_set_file,
     setup,
 )
+from tracking.controllers.probability_step import CompiledSteps, compiled_steps
 from tracking.core.errors import UserError
 from tracking.core.files import atomic_output
 from tracking.plants.prediction import PlantModel
@@ -163,8 +164,12 @@ def noise_cells(scenario: Scenario, model: PlantModel, s: Setup) -> tuple[float,
     return (math.hypot(sx, e_pos) / hx, math.hypot(sy, e_pos) / hy, math.hypot(st, e_th) / ht)
 
 
-def _blur(V: np.ndarray, sig: tuple[float, ...]) -> np.ndarray:
-    """V (np, nθ, nx, ny) blurred by the Gaussian (x and y: 0 off the grid; θ periodic)."""
+def _blur(V: np.ndarray, sig: tuple[float, ...],
+          compiled: CompiledSteps | None = None) -> np.ndarray:
+    """V (np, nθ, nx, ny) blurred by the Gaussian (x and y: 0 off the grid; θ periodic); in
+    C where it is compiled (the same bits)."""
+    if compiled is not None:
+        return compiled.blur(V, sig)
     W = V
     for axis, s, mode in ((2, sig[0], "constant"), (3, sig[1], "constant"),
                           (1, sig[2], "wrap")):
@@ -194,19 +199,26 @@ def _path_masks(s: Setup, pad: int) -> np.ndarray | None:
     return out
 
 
-def _backup(W: np.ndarray, s: Setup, scaled: np.ndarray, pad: int,
-            masks: np.ndarray | None) -> np.ndarray:
-    """One backward step: each node's best W at its successors, 0 off K₀ (``scaled``: K₀'s
-    indicator over LEVELS). Per (previous
-    command, heading) slice, the successor slices of every control are gathered at once
-    from a window view of the padded W, masked by the swept path, and maxed."""
-    npv, nt, nx, ny = W.shape
-    # gathered and maxed as 16-bit integers, rounded down (half the memory traffic; a
-    # probability's resolution is then 1.5e-5, well below any δ asked for)
+def _padded(W: np.ndarray, pad: int) -> np.ndarray:
+    """W as the backward step gathers it: 16-bit integers, rounded down (half the memory
+    traffic; a probability's resolution is then 1.5e-5, well below any δ asked for), padded
+    with zeros in x and y."""
     Wq = np.floor(W * LEVELS).astype(np.uint16)
-    Wp = np.pad(Wq, ((0, 0), (0, 0), (pad, pad), (pad, pad)))
-    windows = np.lib.stride_tricks.sliding_window_view(Wp, (nx, ny), axis=(2, 3))
+    return np.pad(Wq, ((0, 0), (0, 0), (pad, pad), (pad, pad)))
+
+
+def _backup(W: np.ndarray, s: Setup, scaled: np.ndarray, pad: int,
+            masks: np.ndarray | None, compiled: CompiledSteps | None = None) -> np.ndarray:
+    """One backward step: each node's best W at its successors, 0 off K₀ (``scaled``: K₀'s
+    indicator over LEVELS). In C where it is compiled; else, per (previous command,
+    heading) slice, the successor slices of every control are gathered at once from a
+    window view of the padded W, masked by the swept path, and maxed (the same bits)."""
+    npv, nt, nx, ny = W.shape
     out = np.zeros_like(W)
+    if compiled is not None:
+        return compiled.backup(compiled.padded(W, LEVELS), out)
+    Wp = _padded(W, pad)
+    windows = np.lib.stride_tricks.sliding_window_view(Wp, (nx, ny), axis=(2, 3))
     for p in range(npv):
         for t in range(nt):
             sh = s.shift[t, p]  # (nu, 3)
@@ -221,8 +233,9 @@ def _backup(W: np.ndarray, s: Setup, scaled: np.ndarray, pad: int,
 
 
 def compute_probability(scenario: Scenario, model: PlantModel, spec: ProbabilitySpec,
-                        progress=None) -> SafeProbability:
-    """The safe-probability set of ``scenario`` on ``model`` (module docstring)."""
+                        progress=None, compile: bool = True) -> SafeProbability:
+    """The safe-probability set of ``scenario`` on ``model`` (module docstring); its
+    backward steps in C where a compiler is found (``compile``), else in numpy."""
     t0 = time.perf_counter()
     s = setup(scenario, model, spec)
     sig = noise_cells(scenario, model, s)
@@ -233,18 +246,20 @@ def compute_probability(scenario: Scenario, model: PlantModel, spec: Probability
     scaled = free / LEVELS
     V = np.broadcast_to(free, (len(s.prev), len(s.theta)) + free.shape).copy()
     masks = _path_masks(s, pad)
+    compiled = compiled_steps(s.shift, s.next_prev, masks, scaled, pad) if compile else None
     change, steps = 1.0, 0
     while steps < spec.horizon and change > spec.tol:
-        nxt = _backup(_blur(V, sig), s, scaled, pad, masks)
+        nxt = _backup(_blur(V, sig, compiled), s, scaled, pad, masks, compiled)
         change = float(np.max(np.abs(nxt - V)))
         V, steps = nxt, steps + 1
         if progress is not None:
             progress(steps, change)
-    W = _blur(V, sig).astype(np.float32)
+    W = _blur(V, sig, compiled).astype(np.float32)
     info = {"steps": steps, "last_change": change, "cells": int(V.size),
             "free_cells": int(s.free.sum()) * len(s.prev) * len(s.theta),
             "time_s": round(time.perf_counter() - t0, 3), "noise_cells": list(sig),
-            "controls": len(s.U), "model": model.name, "spec": asdict(spec)}
+            "controls": len(s.U), "model": model.name, "spec": asdict(spec),
+            "compiled": compiled is not None}
     return SafeProbability(s.x, s.y, s.theta, s.prev, s.prev_shape, W,
                            probability_key(scenario, model, spec), info)
 

@@ -82,10 +82,12 @@ class SafetyOptions:
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
     n_v: int = 6  # control grid searched when the nominal control is not admissible
     n_w: int = 11
-    # the filter: "sampled" (this module's barrier check on backup manoeuvres), "kernel"
-    # (a computed robust viability kernel) or "probability" (a computed probability of
-    # staying clear), both in tracking.controllers.kernel_filter; docs/safety.md
-    method: Literal["sampled", "kernel", "probability"] = "sampled"
+    # the filter: "probability" (a computed probability of staying clear: no run of the
+    # regression and held-out sets collides under it, on either plant), "kernel" (a
+    # computed robust viability kernel), both in tracking.controllers.kernel_filter, or
+    # "sampled" (this module's barrier check on backup manoeuvres, nothing computed);
+    # docs/safety.md
+    method: Literal["sampled", "kernel", "probability"] = "probability"
     k: float = 3.0  # kernel: the disturbance box is ±k·σ plus the model's error bound
     delta: float = 1e-4  # probability: the most probability of a collision kept to ...
     horizon: int = 20  # ... over this many periods

@@ -230,6 +230,34 @@ def compiled_batch(fn: ca.Function, kind: str) -> Batch | None:
     return _loaded(str(target), fn)
 
 
+@functools.lru_cache(maxsize=16)
+def compiled_library(source: str, kind: str, name: str, what: str,
+                     extra_flags: tuple[str, ...] = EXACT) -> ctypes.CDLL | None:
+    """Hand-written C ``source`` compiled to a shared library (cached under
+    ``cache_root()/kind/name_<key>.so``, keyed by the source and :func:`key_fields`) and
+    loaded, or None where compiling is off, no compiler is found or the compile fails
+    (said once on the logger ``tracking``: the caller falls back to numpy)."""
+    compiler = None if switched_off() else find_compiler()
+    if compiler is None:
+        return None
+    text = json.dumps({"c": source, **key_fields(compiler, extra_flags)}, sort_keys=True)
+    target = cache_root() / kind / f"{name}_{hashlib.sha256(text.encode()).hexdigest()[:20]}.so"
+    if not target.exists():
+
+        def write(file_name: str) -> None:
+            with open(file_name, "w") as fh:
+                fh.write(source)
+
+        failed = compile_c(write, target, compiler, what, extra_flags, logging.DEBUG)
+        if failed is not None:
+            if failed not in _warned:
+                _log.warning("the C compiler %s failed on %s: %s; using numpy (slower, the "
+                             "same results)", compiler, what, failed)
+            _warned.add(failed)
+            return None
+    return ctypes.CDLL(str(target))
+
+
 _warned: set[str] = set()
 
 
@@ -240,5 +268,5 @@ def _warn_once(reason: str) -> None:
 
 
 __all__ = ["COMPILER_ENV", "DEFAULT_COMPILERS", "EXACT", "FLAGS", "NATIVE", "SWITCH_ENV",
-           "Batch", "cache_root", "compile_c", "compiled_batch", "cpu_target",
+           "Batch", "cache_root", "compile_c", "compiled_batch", "compiled_library", "cpu_target",
            "find_compiler", "key_fields", "switched_off"]

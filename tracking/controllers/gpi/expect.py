@@ -18,26 +18,13 @@ another order, so values agree to ~1e-15 relative, not to the bit (tested).
 from __future__ import annotations
 
 import ctypes
-import functools
-import hashlib
-import json
-import logging
 import math
 import threading
 
 import numpy as np
 
 from tracking.controllers.gpi.grid import _SIGMA_FLOOR
-from tracking.core.codegen import (
-    EXACT,
-    cache_root,
-    compile_c,
-    find_compiler,
-    key_fields,
-    switched_off,
-)
-
-_log = logging.getLogger("tracking")
+from tracking.core.codegen import compiled_library
 
 _C = r"""
 #include <math.h>
@@ -247,25 +234,8 @@ def compiled_expectation(grid, sigma, bands, noise_band) -> Expectation | None:
     return None if lib is None else Expectation(lib, grid, sigma, bands, noise_band)
 
 
-@functools.lru_cache(maxsize=1)
 def _library() -> ctypes.CDLL | None:
-    compiler = None if switched_off() else find_compiler()
-    if compiler is None:
-        return None
-    text = json.dumps({"c": _C, **key_fields(compiler, EXACT)}, sort_keys=True)
-    target = cache_root() / "gpi" / f"expect_{hashlib.sha256(text.encode()).hexdigest()[:20]}.so"
-    if not target.exists():
-
-        def write(name: str) -> None:
-            with open(name, "w") as fh:
-                fh.write(_C)
-
-        failed = compile_c(write, target, compiler, "GPI's look-ahead", EXACT, logging.DEBUG)
-        if failed is not None:
-            _log.warning("the C compiler %s failed on GPI's look-ahead: %s; using numpy "
-                         "(slower, the same decisions)", compiler, failed)
-            return None
-    return ctypes.CDLL(str(target))
+    return compiled_library(_C, "gpi", "expect", "GPI's look-ahead")
 
 
 __all__ = ["Expectation", "compiled_expectation"]

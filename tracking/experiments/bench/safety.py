@@ -1,6 +1,6 @@
-"""The safety benchmark: controllers × plants × safety filter settings (off, the sampled
-filter, the kernel filter) over a set of scenarios and seeds, on the sweep engine's workers
-(a local process pool or Ray).
+"""The safety benchmark: controllers × plants × safety filter settings (off, or a filter
+by its ``safety.method``: probability, kernel, sampled) over a set of scenarios and seeds,
+on the sweep engine's workers (a local process pool or Ray).
 
 For each controller, plant and filter setting it reports the runs with a collision, the
 collision steps, the worst clearance, the mean ``tracking_error`` and its ratio to the
@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from tracking.controllers.safety import FILTERS as SAFETY_FILTERS
+from tracking.controllers.safety import SafetyOptions
 from tracking.core.errors import UserError
 from tracking.experiments.arguments import check_option_sets, parse_sets
 from tracking.experiments.executor import Executor
@@ -54,7 +55,7 @@ class SafetyBench:
     controllers: tuple[str, ...] = ("baseline", "cec", "gpi")
     sims: tuple[str, ...] = ("kinematic",)
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    filters: tuple[str, ...] = ("off", "sampled")  # FILTERS: off or a safety.method
+    filters: tuple[str, ...] = ("off", SafetyOptions().method)  # FILTERS: off or a method
     noise: bool = True
     fixed: tuple[tuple[str, Any], ...] = ()  # --set items for every run
 
@@ -89,9 +90,10 @@ def filter_settings(label: str) -> tuple[tuple[str, Any], ...]:
 
 
 def parse_filters(text: str, fixed: Sequence[tuple[str, Any]] = ()) -> tuple[str, ...]:
-    """``--filter``: ``off``, ``on`` (the filter of ``safety.method``, sampled unless a
-    fixed ``--set`` names another), ``both`` (off and on) or a comma list of FILTERS."""
-    method = str(dict(fixed).get("safety.method", "sampled"))
+    """``--filter``: ``off``, ``on`` (the filter of ``safety.method``, the default method
+    unless a fixed ``--set`` names another), ``both`` (off and on) or a comma list of
+    FILTERS."""
+    method = str(dict(fixed).get("safety.method", SafetyOptions().method))
     named = {"on": (method,), "both": ("off", method)}
     if text in named:
         return named[text]
@@ -132,7 +134,7 @@ def _filter_of(row: dict[str, Any]) -> str:
     """A row's filter setting: off, or its safety.method."""
     if not row.get("safety.filter", False):
         return "off"
-    return str(row.get("safety.method", "sampled"))
+    return str(row.get("safety.method", SafetyOptions().method))
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
