@@ -24,7 +24,7 @@ from tracking.problem.scenario import load_scenario
 FAST_STEP, FAST_PATH = ActuatedUnicycle.step, ActuatedUnicycle.path_array
 COMPILED_BATCH = actuated.compiled_batch
 WAYS = ("numpy", "casadi", "compiled")
-CASES = [("gpi", None), ("baseline", {"filter": True}),
+CASES = [("gpi", None), ("baseline", {"filter": True, "method": "sampled"}),
          ("baseline", {"filter": True, "method": "kernel"}),
          ("baseline", {"filter": True, "method": "probability"}), ("baseline", None)]
 

@@ -16,7 +16,7 @@ from tracking.controllers.safe_probability import (
     compute_probability,
     probability_for,
 )
-from tracking.controllers.safety import SafetyOptions
+from tracking.controllers.safety import AVOIDING_DELTA, BLIND_DELTA
 from tracking.experiments.run import run
 from tracking.plants import make_simulator, plant_scenario
 from tracking.plants.prediction import EulerModel
@@ -24,7 +24,7 @@ from tracking.problem.scenario import load_scenario
 
 SCENARIO = "tracking/scenarios/generated/gen-11-000.toml"  # the baseline alone collides
 PROBABILITY = {"filter": True, "method": "probability"}
-LEVEL = 1.0 - SafetyOptions().delta  # the filter's level by default
+LEVEL = 1.0 - BLIND_DELTA  # the filter's level by default for a controller blind to obstacles
 
 
 @pytest.fixture(scope="module")
@@ -131,6 +131,29 @@ def test_filtered_baseline_no_longer_collides(cache, sim):
     assert 0.5 < info["probability"]["safe_share"] < 1.0
 
 
+def test_delta_by_controller_lets_cec_track_under_the_filter(cache):
+    """safety.delta = -1 (the default): 1e-4 under a controller blind to obstacles, 1e-2
+    under one that avoids them itself, whose plan a tighter level fights (CEC on the
+    default scenario tracked 3.1× worse under 1e-4, measured); a δ given is kept."""
+    sc = load_scenario("lissajous", {"time.duration": 60.0})
+    alone, under = [], []
+    for seed in (0, 1):
+        alone.append(run(sc, make_simulator("kinematic", sc, noise=True),
+                         make_controller("cec"), seed=seed).metrics["tracking_error"])
+        c = make_controller("cec", None, {"filter": True})
+        r = run(sc, make_simulator("kinematic", sc, noise=True), c, seed=seed)
+        assert r.metrics["collisions"] == 0
+        assert c.info()["safety"]["delta"] == AVOIDING_DELTA
+        under.append(r.metrics["tracking_error"])
+    assert np.mean(under) <= 1.2 * np.mean(alone)
+    fixed = make_controller("cec", None, {"filter": True, "delta": 1e-3})
+    fixed.reset(sc)
+    assert fixed.delta == 1e-3
+    blind = make_controller("baseline", None, {"filter": True})
+    blind.reset(sc)
+    assert blind.delta == BLIND_DELTA
+
+
 def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):
     from tracking.interfaces.cli import main
 
@@ -139,6 +162,7 @@ def test_cli_plots_the_set_and_refuses_bad_options(cache, tmp_path, capsys):
                  "safety.method=probability", "--plot", str(png)]) == 0
     out = capsys.readouterr().out
     assert "safe probability:" in out and "probability >= 0.9999" in out
+    assert f"-1: a blind controller's, {AVOIDING_DELTA:g} for CEC and GPI" in out
     assert png.stat().st_size > 10_000
     for bad, key in (("safety.delta=0", "safety.delta"), ("safety.horizon=0", "safety.horizon")):
         assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",

@@ -48,7 +48,7 @@ from tracking.controllers.safe_probability import (
     probability_for,
     share_at_least,
 )
-from tracking.controllers.safety import ClearanceCheck, SafetyOptions, swept
+from tracking.controllers.safety import ClearanceCheck, SafetyOptions, filter_delta, swept
 from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
 
@@ -276,7 +276,8 @@ class ProbabilityFilter(KernelFilter):
     """The filter on the safe-probability set (``safety.method = "probability"``,
     :mod:`tracking.controllers.safe_probability`): a control is admissible when the
     probability of staying clear for the horizon from its successor (the model's exact
-    prediction, read at its nearest node) is at least 1 − ``safety.delta``, and, on a
+    prediction, read at its nearest node) is at least 1 − δ (``safety.delta``, by
+    controller where it is -1: :func:`~tracking.controllers.safety.filter_delta`), and, on a
     plant that moves continuously, its swept path keeps clear. The rest (nearest admissible
     control, outside: the control of the highest probability) is the kernel filter's. On
     a lagged model a command between the previous-command nodes is read at the nearest
@@ -288,7 +289,8 @@ class ProbabilityFilter(KernelFilter):
         o = self.options
         self.spec = ProbabilitySpec(horizon=o.horizon, margin=self.margin)
         self.kernel = probability_for(scenario, self.model, self.spec)
-        self.level = 1.0 - o.delta
+        self.delta = filter_delta(o.delta, self.inner.avoids_obstacles)
+        self.level = 1.0 - self.delta
 
     def _fits(self, y: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
         return self.kernel.value(y, p) >= self.level
@@ -301,7 +303,7 @@ class ProbabilityFilter(KernelFilter):
 
     def _set_info(self) -> dict[str, Any]:
         safe = self.kernel
-        return {"method": "probability", "delta": self.options.delta,
+        return {"method": "probability", "delta": self.delta,
                 "horizon": self.spec.horizon,
                 "probability": {"key": safe.key, "steps": safe.info["steps"],
                                 "safe_share": share_at_least(safe, self.level),

@@ -62,6 +62,24 @@ TILE = 0.3  # [m]
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
 
 
+# safety.delta=-1 (the probability filter's level by controller). For one blind to
+# obstacles (the baseline): the regression and held-out sets, seeds 0-4, no baseline run
+# collides on MuJoCo and one touches for a step on the kinematic plant at 1e-4 (at 1e-3
+# two kinematic regression runs touched). For one that avoids obstacles itself (CEC,
+# GPI), the filter is a backstop and a tighter level fights its plan: on the default
+# scenario CEC tracked 3.1x worse under 1e-4 (kinematic, seeds 0-2: 140.7 against 44.7),
+# 1.6x under 1e-3 and 1.07x under 1e-2 (docs/safety.md has the sets).
+BLIND_DELTA = 1e-4
+AVOIDING_DELTA = 1e-2
+
+
+def filter_delta(delta: float, avoids_obstacles: bool) -> float:
+    """The probability filter's δ: ``safety.delta``, or by controller where it is -1."""
+    if delta > 0:
+        return delta
+    return AVOIDING_DELTA if avoids_obstacles else BLIND_DELTA
+
+
 @dataclass(frozen=True)
 class SafetyOptions:
     """``--set safety.KEY=VALUE``: the safety filter, and the check GPI's recovery shares."""
@@ -89,7 +107,9 @@ class SafetyOptions:
     # docs/safety.md
     method: Literal["sampled", "kernel", "probability"] = "probability"
     k: float = 3.0  # kernel: the disturbance box is ±k·σ plus the model's error bound
-    delta: float = 1e-4  # probability: the most probability of a collision kept to ...
+    # probability: the most probability of a collision kept to ... (-1: by controller,
+    # BLIND_DELTA for one blind to obstacles, AVOIDING_DELTA for one that avoids them)
+    delta: float = -1.0
     horizon: int = 20  # ... over this many periods
 
     def __post_init__(self):
@@ -106,8 +126,9 @@ class SafetyOptions:
             raise OptionError("decay", f"must be in (0, 1], got {self.decay}")
         if not (math.isfinite(self.k) and self.k > 0):
             raise OptionError("k", f"must be a number > 0, got {self.k}")
-        if not (math.isfinite(self.delta) and 0.0 < self.delta < 1.0):
-            raise OptionError("delta", f"must be a probability in (0, 1), got {self.delta}")
+        if not (math.isfinite(self.delta) and (0.0 < self.delta < 1.0 or self.delta == -1)):
+            raise OptionError("delta", f"must be a probability in (0, 1), or -1 (by "
+                              f"controller), got {self.delta}")
         if self.horizon < 1:
             raise OptionError("horizon", f"must be an integer >= 1, got {self.horizon}")
         for key, low in (("backup_steps", 0), ("path_samples", 1), ("n_v", 2), ("n_w", 2)):
@@ -406,8 +427,9 @@ FILTERS = {"sampled": "tracking.controllers.safety:SafetyFilter",
            "probability": "tracking.controllers.kernel_filter:ProbabilityFilter"}
 
 
-__all__ = ["BLIND_MARGIN", "FILTERS", "ClearanceCheck", "SafetyFilter", "SafetyOptions",
-           "recovery_control", "swept", "wrap_safety"]
+__all__ = ["AVOIDING_DELTA", "BLIND_DELTA", "BLIND_MARGIN", "FILTERS", "ClearanceCheck",
+           "SafetyFilter", "SafetyOptions", "filter_delta", "recovery_control", "swept",
+           "wrap_safety"]
 
 
 def _tile_candidates(points: np.ndarray, centers: np.ndarray, radii: np.ndarray

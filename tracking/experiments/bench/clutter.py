@@ -6,7 +6,8 @@ the start: :func:`tracking.problem.families.scatter`, seeded), and on the chosen
 * CEC noise on over the seeds: median and p99 controller ms per step over all steps, the
   ratio of the median to the first count's, position RMSE and collisions;
 * GPI on the same runs: its position RMSE and the ratio CEC/GPI;
-* the baseline with and without the safety filter: the filter's added median ms a step.
+* the baseline with and without the safety filter (its default method): the filter's
+  added median ms a step.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ from tracking.controllers.safe_probability import (
     probability_for,
     share_at_least,
 )
-from tracking.controllers.safety import SafetyOptions
+from tracking.controllers.safety import AVOIDING_DELTA, SafetyOptions, filter_delta
 from tracking.core.errors import UserError
 from tracking.core.files import check_outputs
 from tracking.core.options import build_options
@@ -87,7 +87,10 @@ def _probability(args, options, scenario, model) -> int:
     """``--set safety.method=probability``: the safe-probability set instead."""
     spec = ProbabilitySpec(horizon=options.horizon, margin=max(options.margin, 0.0))
     safe = probability_for(scenario, model, spec)
-    info, level = safe.info, 1.0 - options.delta
+    delta = filter_delta(options.delta, False)
+    info, level = safe.info, 1.0 - delta
+    whose = (f"; safety.delta = -1: a blind controller's, {AVOIDING_DELTA:g} for CEC and GPI"
+             if options.delta < 0 else "")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(f"safe probability: {scenario.name} on {args.sim} ({model.name} model), key "
           f"{safe.key}")
@@ -98,7 +101,7 @@ def _probability(args, options, scenario, model) -> int:
           f"{sig[2] * safe.htheta:.4f} rad a period (the model's error bound included)")
     print(f"safe: {share_at_least(safe, level):.1%} of the collision-free cells keep clear "
           f"for {spec.horizon} periods with probability >= {level:g} (delta = "
-          f"{options.delta:g}); {info['steps']} backward steps, computed in "
+          f"{delta:g}{whose}); {info['steps']} backward steps, computed in "
           f"{info['time_s']:.1f} s; peak memory (process RSS) {peak:.2f} GB")
     if args.plot:
         print(f"wrote {plot_kernel(safe, scenario, args.plot, level)}")
