@@ -102,7 +102,6 @@ def main() -> None:
     if args.from_json:
         result, commands = merged(args.from_json)
         text = table(result, ["--from-json", *(Path(p).name for p in args.from_json)])
-        text = text.replace(", safety.delta=0.0001", "")  # the caption's, not every file's
         text += "\n\nThe results: " + "; ".join(f"`{c}`" for c in commands) + "."
     else:
         with tempfile.TemporaryDirectory() as tmp:

@@ -167,8 +167,18 @@ class CompiledSteps:
         self.nt, self.npv, self.nu = self.shift.shape[:3]
         self.nx, self.ny = self.scaled.shape
         self.pad = int(pad)
+        # the C indexes by these without checking: checked here once
+        if self.shift.ndim != 4 or self.shift.shape[3] != 3:
+            raise ValueError(f"successor shifts of shape {self.shift.shape}")
         if int(np.max(np.abs(self.shift[..., :2]))) > self.pad:
             raise ValueError(f"successor shifts beyond the padding of {self.pad} cells")
+        if self.next_prev.shape != (self.nu,) or not (
+                (self.next_prev >= 0) & (self.next_prev < self.npv)).all():
+            raise ValueError(f"previous-command cells {self.next_prev} for {self.npv} nodes "
+                             f"and {self.nu} controls")
+        mask_shape = (self.nt, self.npv, self.nu, self.nx, (self.ny + 7) // 8)
+        if self.masks is not None and self.masks.shape != mask_shape:
+            raise ValueError(f"path masks of shape {self.masks.shape}, expected {mask_shape}")
         self.best = np.empty((self.nx, self.ny), dtype=np.uint16)
 
     def _check(self, a: np.ndarray, shape: tuple[int, ...], dtype, what: str) -> None:

@@ -236,7 +236,9 @@ def compiled_library(source: str, kind: str, name: str, what: str,
     """Hand-written C ``source`` compiled to a shared library (cached under
     ``cache_root()/kind/name_<key>.so``, keyed by the source and :func:`key_fields`) and
     loaded, or None where compiling is off, no compiler is found or the compile fails
-    (said once on the logger ``tracking``: the caller falls back to numpy)."""
+    (said once on the logger ``tracking``: the caller falls back to numpy). The answer is
+    kept for the process (``compiled_library.cache_clear()`` asks again, after the switch
+    or the compiler changed)."""
     compiler = None if switched_off() else find_compiler()
     if compiler is None:
         return None
