@@ -132,11 +132,18 @@ def test_cli_kernel_plot(cache, tmp_path, capsys):
     from tracking.interfaces.cli import main
 
     png = tmp_path / "kernel.png"
-    assert main(["safety", "kernel", "--scenario", SCENARIO, "--plot", str(png)]) == 0
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set", "safety.method=kernel",
+                 "--plot", str(png)]) == 0
     out = capsys.readouterr().out
     assert "viable:" in out and png.stat().st_size > 10_000
-    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set", "safety.k=-1"]) == 2
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set", "safety.method=kernel",
+                 "--set", "safety.k=-1"]) == 2
     assert "safety.k" in capsys.readouterr().err
+    # the sampled filter computes no set: refused in one line
+    assert main(["safety", "kernel", "--scenario", SCENARIO, "--set",
+                 "safety.method=sampled"]) == 2
+    err = capsys.readouterr().err
+    assert "safety.method=sampled" in err and len(err.strip().splitlines()) == 1
 
 
 def _box_in(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: int) -> bool:

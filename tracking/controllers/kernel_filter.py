@@ -125,6 +125,7 @@ class KernelFilter(Wrapper):
         self._scale = 1.0 / (scenario.robot.u_max - scenario.robot.u_min)
         self.outside_steps = 0
         self._warned = False
+        self._head_first = True  # _nearest_admissible: the nearest few first
 
     def _make_set(self, scenario: Scenario) -> None:
         """The safe set the filter keeps the robot in (``self.kernel``): here the robust
@@ -204,27 +205,41 @@ class KernelFilter(Wrapper):
         p = prev_cell_one(kern.prev, kern.prev_shape, u) if len(kern.prev) > 1 else 0
         return self._fits_one(y, p, True)
 
-    def _nearest_admissible(self, state: np.ndarray, U: np.ndarray,
-                            nominal: np.ndarray) -> int | None:
+    def _nearest_admissible(self, state: np.ndarray, U: np.ndarray, nominal: np.ndarray
+                            ) -> tuple[int | None, tuple | None]:
         """The index of the admissible control of ``U`` nearest the nominal
-        (range-normalised; the first of equals), or None: the successors of all at once,
-        then the boxes of the ``NEAREST_FIRST`` nearest one by one, then the rest's at once."""
+        (range-normalised; the first of equals), or None; and the successors of all of
+        ``U`` where they were computed (for :meth:`_best_margin`, when none is admissible).
+        The ``NEAREST_FIRST`` nearest are tried first, one by one, while the last answer
+        was among them (in clutter it seldom is: then every control at once, at once); the
+        answer is the same either way."""
         d = (((U - nominal) * self._scale) ** 2).sum(-1)
         order = np.argsort(d, kind="stable")
-        head, rest = order[:NEAREST_FIRST], order[NEAREST_FIRST:]
-        y, p, node, path_ok = self._successors(state, U[head])
-        for n, i in enumerate(head):
-            if path_ok[n] and self._fits_one(y[n], int(p[n]), bool(node[n])):
-                return int(i)
-        if not len(rest):
-            return None
-        ok = self.admissible(state, U[rest])
-        return int(rest[np.argmax(ok)]) if ok.any() else None
+        head = order[:NEAREST_FIRST]
+        if self._head_first:
+            y, p, node, path_ok = self._successors(state, U[head])
+            for n, i in enumerate(head):
+                if path_ok[n] and self._fits_one(y[n], int(p[n]), bool(node[n])):
+                    return int(i), None
+            if len(order) == len(head):
+                return None, None
+        every = self._successors(state, U)
+        y, p, node, path_ok = every
+        ok = (self._fits(y, p, node) & path_ok)[order]
+        if not ok.any():
+            self._head_first = False
+            return None, every
+        first = int(np.argmax(ok))
+        self._head_first = first < NEAREST_FIRST
+        return int(order[first]), every
 
-    def _best_margin(self, state: np.ndarray, U: np.ndarray, nominal: np.ndarray) -> int:
+    def _best_margin(self, state: np.ndarray, U: np.ndarray, nominal: np.ndarray,
+                     successors: tuple | None = None) -> int:
         """Outside the kernel: the control whose grown successor box holds the largest share
-        of kernel (entry) cells; ties by clearance, then nearness to the nominal."""
-        y, p, _, path_ok = self._successors(state, U)
+        of kernel (entry) cells; ties by clearance, then nearness to the nominal
+        (``successors``: those of ``U``, where they are already computed)."""
+        y, p, _, path_ok = successors if successors is not None else \
+            self._successors(state, U)
         share = self._outside_score(y, p) + path_ok
         clear = self.check.clearance(y[:, :2])
         d = (((U - nominal) * self._scale) ** 2).sum(-1)
@@ -240,7 +255,7 @@ class KernelFilter(Wrapper):
         if self._nominal_ok(state, nominal):
             return nominal
         U = np.concatenate([self._grid, self.check.grid(nominal)])
-        found = self._nearest_admissible(state, U, nominal)
+        found, successors = self._nearest_admissible(state, U, nominal)
         if found is not None:
             i = found
         else:
@@ -252,7 +267,7 @@ class KernelFilter(Wrapper):
                     f"{self.LABEL}: the robot {where} outside the safe set at "
                     f"({state[0]:.2f}, {state[1]:.2f}, {state[2]:.2f}): steering by the "
                     "best margin until it is inside")
-            i = self._best_margin(state, U, nominal)
+            i = self._best_margin(state, U, nominal, successors)
         self.interventions += 1
         return U[i].copy()
 

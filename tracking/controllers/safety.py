@@ -167,6 +167,7 @@ class ClearanceCheck:
         self.options = options
         lo, hi = scenario.robot.u_min, scenario.robot.u_max
         self.u_min, self.u_max = lo, hi
+        self._grid: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # grid()'s
         o = options
         if o.margin < 0:
             raise ValueError("ClearanceCheck: the margin must be resolved first "
@@ -318,10 +319,13 @@ class ClearanceCheck:
     def grid(self, nominal: np.ndarray | None = None) -> np.ndarray:
         """The candidate controls: the ``n_v`` × ``n_w`` grid over the ranges, plus the
         nominal's ω at each grid speed and its v at each grid ω."""
-        o = self.options
-        v = np.linspace(self.u_min[0], self.u_max[0], o.n_v)
-        w = np.linspace(self.u_min[1], self.u_max[1], o.n_w)
-        parts = [np.stack(np.meshgrid(v, w, indexing="ij"), -1).reshape(-1, 2)]
+        if self._grid is None:  # made once: the options and ranges do not change
+            o = self.options
+            v = np.linspace(self.u_min[0], self.u_max[0], o.n_v)
+            w = np.linspace(self.u_min[1], self.u_max[1], o.n_w)
+            self._grid = (v, w, np.stack(np.meshgrid(v, w, indexing="ij"), -1).reshape(-1, 2))
+        v, w, base = self._grid
+        parts = [base]
         if nominal is not None:
             parts.append(np.stack([v, np.full_like(v, nominal[1])], -1))
             parts.append(np.stack([np.full_like(w, nominal[0]), w], -1))

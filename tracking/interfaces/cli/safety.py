@@ -36,12 +36,13 @@ def register(sub) -> None:
     ssub = p.add_subparsers(dest="safety_command", metavar="ACTION", parser_class=type(p))
     ssub.required = True
     k = ssub.add_parser("kernel", help="compute the kernel and draw its slices",
-                        description="Compute the kernel of a scenario on a plant's prediction "
-                        "model (or take it from the cache), print its figures and, with "
-                        "--plot, draw its slices at a few headings over the arena (the "
-                        "robot at rest before, on a plant with lag). Options: "
-                        "--set safety.k=3, safety.margin=0; --set safety.method=probability "
-                        "for the safe-probability set (safety.delta, safety.horizon).")
+                        description="Compute the safe set of safety.method for a scenario on "
+                        "a plant's prediction model (or take it from the cache), print its "
+                        "figures and, with --plot, draw its slices at a few headings over "
+                        "the arena (the robot at rest before, on a plant with lag): the "
+                        "safe-probability set by default (safety.delta, safety.horizon, "
+                        "safety.margin=0), the robust viability kernel with --set "
+                        "safety.method=kernel (safety.k=3).")
     add_problem_arguments(k)
     k.add_argument("--sim", default="kinematic", choices=sorted(SIMULATORS),
                    help="the plant whose prediction model the kernel is computed on "
@@ -64,6 +65,9 @@ def cmd_kernel(args: argparse.Namespace) -> int:
     model = make_simulator(args.sim, scenario, noise=False).prediction_model()
     if options.method == "probability":
         return _probability(args, options, scenario, model)
+    if options.method != "kernel":
+        raise UserError(f"safety.method={options.method}: that filter computes no set; "
+                        "`safety kernel` draws safety.method=probability or kernel")
     kernel = kernel_for(scenario, model, KernelSpec(k=options.k,
                                                     margin=max(options.margin, 0.0)))
     info = kernel.info
