@@ -53,7 +53,7 @@ from tracking.plants.prediction import PlantModel
 from tracking.problem.scenario import Scenario
 
 GROW = 3  # cells the successor box is grown by to rank controls outside the kernel
-NEAREST_FIRST = 8  # replacement candidates checked one by one before the rest at once
+NEAREST_FIRST = 8  # replacement candidates checked one by one first (while that pays)
 
 
 def box_cells(kernel: Kernel, cells: np.ndarray, y: np.ndarray, p: np.ndarray,
@@ -211,7 +211,7 @@ class KernelFilter(Wrapper):
         (range-normalised; the first of equals), or None; and the successors of all of
         ``U`` where they were computed (for :meth:`_best_margin`, when none is admissible).
         The ``NEAREST_FIRST`` nearest are tried first, one by one, while the last answer
-        was among them (in clutter it seldom is: then every control at once, at once); the
+        was among them (in clutter it seldom is: then every control is judged at once); the
         answer is the same either way."""
         d = (((U - nominal) * self._scale) ** 2).sum(-1)
         order = np.argsort(d, kind="stable")
@@ -308,7 +308,8 @@ class ProbabilityFilter(KernelFilter):
         self.level = 1.0 - self.delta
 
     def _fits(self, y: np.ndarray, p: np.ndarray, node: np.ndarray) -> np.ndarray:
-        return self.kernel.value(y, p) >= self.level
+        # compared in float64, as _fits_one compares (numpy 1.x would compare float32)
+        return self.kernel.value(y, p).astype(np.float64) >= self.level
 
     def _fits_one(self, y: np.ndarray, p: int, node: bool) -> bool:
         return self.kernel.value_one(y, p) >= self.level

@@ -1,5 +1,6 @@
-"""``tracking safety kernel``: compute (or load from the cache) the safety filter's robust
-viability kernel for a scenario and plant, print its figures, and draw its slices."""
+"""``tracking safety kernel``: compute (or load from the cache) the safe set of a computed
+filter (``safety.method``: the safe-probability set by default, the robust viability
+kernel) for a scenario and plant, print its figures, and draw its slices."""
 
 from __future__ import annotations
 
@@ -61,13 +62,13 @@ def cmd_kernel(args: argparse.Namespace) -> int:
         raise UserError(f"--set {unknown[0]}.*: `safety kernel` takes only scenario values "
                         "and safety.* options")
     options = build_options(SafetyOptions, "safety", option_sets.get("safety"))
+    if options.method not in ("probability", "kernel"):
+        raise UserError(f"safety.method={options.method}: that filter computes no set; "
+                        "`safety kernel` draws safety.method=probability or kernel")
     scenario = plant_scenario(args.sim, load_scenario(args.scenario, scenario_sets))
     model = make_simulator(args.sim, scenario, noise=False).prediction_model()
     if options.method == "probability":
         return _probability(args, options, scenario, model)
-    if options.method != "kernel":
-        raise UserError(f"safety.method={options.method}: that filter computes no set; "
-                        "`safety kernel` draws safety.method=probability or kernel")
     kernel = kernel_for(scenario, model, KernelSpec(k=options.k,
                                                     margin=max(options.margin, 0.0)))
     info = kernel.info
@@ -88,7 +89,7 @@ def cmd_kernel(args: argparse.Namespace) -> int:
 
 
 def _probability(args, options, scenario, model) -> int:
-    """``--set safety.method=probability``: the safe-probability set instead."""
+    """``safety.method=probability`` (the default): the safe-probability set."""
     spec = ProbabilitySpec(horizon=options.horizon, margin=max(options.margin, 0.0))
     safe = probability_for(scenario, model, spec)
     delta = filter_delta(options.delta, False)
