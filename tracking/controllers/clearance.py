@@ -22,6 +22,24 @@ from tracking.problem.scenario import Scenario
 # 0-19, the baseline with the filter touched in 4 of 20 MuJoCo runs at 0, 1 at 0.05, none
 # at 0.1 (kinematic: 0, 1, 0); CEC, which keeps its own margin, tracked 40 % worse at 0.1.
 BLIND_MARGIN = 0.1
+# safety.delta=-1: the probability filter's level by controller (the regression and
+# held-out sets, seeds 0-4, both plants, measured). Under a controller blind to obstacles
+# (the baseline) 1e-4: one baseline run of the 600 touches, for a step (at 1e-3 two
+# kinematic regression runs touched). Under one that avoids obstacles itself (CEC, GPI),
+# for which the filter is a backstop, 1e-2: none of their 1,200 runs collides, and a
+# tighter level fights their plans (default scenario, kinematic CEC: 140.7 at 1e-4
+# against 44.7 alone over seeds 0-2; 71.3 at 1e-3 and 47.7 at 1e-2 over seeds 0-4).
+BLIND_DELTA = 1e-4
+AVOIDING_DELTA = 1e-2
+
+
+def filter_delta(delta: float, avoids_obstacles: bool) -> float:
+    """The probability filter's δ: ``safety.delta``, or by controller where it is -1."""
+    if delta > 0:
+        return delta
+    return AVOIDING_DELTA if avoids_obstacles else BLIND_DELTA
+
+
 # In a passage the robot fits through but CEC's pads would close, each side keeps the
 # footprint and this share of its half of the spare room (the rest is the centre's lane).
 PASSAGE_SHARE = 0.5
@@ -233,4 +251,4 @@ class ClearancePolicy:
         return (clear < 0).astype(float)
 
 
-__all__ = ["BLIND_MARGIN", "ClearancePolicy"]
+__all__ = ["AVOIDING_DELTA", "BLIND_DELTA", "BLIND_MARGIN", "ClearancePolicy", "filter_delta"]

@@ -44,7 +44,13 @@ from typing import Any, Literal
 import numpy as np
 
 from tracking.controllers.base import Controller, Wrapper
-from tracking.controllers.clearance import BLIND_MARGIN, ClearancePolicy
+from tracking.controllers.clearance import (
+    AVOIDING_DELTA,
+    BLIND_DELTA,
+    BLIND_MARGIN,
+    ClearancePolicy,
+    filter_delta,
+)
 from tracking.controllers.plugins import check_control
 from tracking.core.errors import OptionError
 from tracking.plants.prediction import PlantModel
@@ -60,24 +66,6 @@ NEAR_MIN = 8
 TILED_POINTS = 256
 TILE = 0.3  # [m]
 RECOVERY_BARRIER = 10.0  # metres of distance to the reference per metre inside the tube
-
-
-# safety.delta=-1 (the probability filter's level by controller). For one blind to
-# obstacles (the baseline): the regression and held-out sets, seeds 0-4, no baseline run
-# collides on MuJoCo and one touches for a step on the kinematic plant at 1e-4 (at 1e-3
-# two kinematic regression runs touched). For one that avoids obstacles itself (CEC,
-# GPI), the filter is a backstop and a tighter level fights its plan: on the default
-# scenario CEC tracked 3.1x worse under 1e-4 (kinematic, seeds 0-2: 140.7 against 44.7),
-# 1.6x under 1e-3 and 1.07x under 1e-2 (docs/safety.md has the sets).
-BLIND_DELTA = 1e-4
-AVOIDING_DELTA = 1e-2
-
-
-def filter_delta(delta: float, avoids_obstacles: bool) -> float:
-    """The probability filter's δ: ``safety.delta``, or by controller where it is -1."""
-    if delta > 0:
-        return delta
-    return AVOIDING_DELTA if avoids_obstacles else BLIND_DELTA
 
 
 @dataclass(frozen=True)
