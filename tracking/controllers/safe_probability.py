@@ -214,9 +214,9 @@ def _backup(W: np.ndarray, s: Setup, scaled: np.ndarray, pad: int,
     heading) slice, the successor slices of every control are gathered at once from a
     window view of the padded W, masked by the swept path, and maxed (the same bits)."""
     npv, nt, nx, ny = W.shape
+    if compiled is not None:  # it writes every value
+        return compiled.backup(compiled.padded(W, LEVELS), np.empty_like(W))
     out = np.zeros_like(W)
-    if compiled is not None:
-        return compiled.backup(compiled.padded(W, LEVELS), out)
     Wp = _padded(W, pad)
     windows = np.lib.stride_tricks.sliding_window_view(Wp, (nx, ny), axis=(2, 3))
     for p in range(npv):

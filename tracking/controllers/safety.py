@@ -88,9 +88,10 @@ class SafetyOptions:
     reach_factor: float = 1.2  # far-away skip: the plant moves at most this × max |v|
     n_v: int = 6  # control grid searched when the nominal control is not admissible
     n_w: int = 11
-    # the filter: "probability" (a computed probability of staying clear: no run of the
-    # regression and held-out sets collides under it, on either plant), "kernel" (a
-    # computed robust viability kernel), both in tracking.controllers.kernel_filter, or
+    # the filter: "probability" (a computed probability of staying clear: no CEC or GPI
+    # run of the regression and held-out sets collides under it, one baseline run touches
+    # for a step), "kernel" (a computed robust viability kernel), both in
+    # tracking.controllers.kernel_filter, or
     # "sampled" (this module's barrier check on backup manoeuvres, nothing computed);
     # docs/safety.md
     method: Literal["sampled", "kernel", "probability"] = "probability"

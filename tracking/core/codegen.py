@@ -252,10 +252,7 @@ def compiled_library(source: str, kind: str, name: str, what: str,
 
         failed = compile_c(write, target, compiler, what, extra_flags, logging.DEBUG)
         if failed is not None:
-            if failed not in _warned:
-                _log.warning("the C compiler %s failed on %s: %s; using numpy (slower, the "
-                             "same results)", compiler, what, failed)
-            _warned.add(failed)
+            _warn_once(f"the C compiler {compiler} failed on {what}: {failed}", "numpy")
             return None
     return ctypes.CDLL(str(target))
 
@@ -263,9 +260,9 @@ def compiled_library(source: str, kind: str, name: str, what: str,
 _warned: set[str] = set()
 
 
-def _warn_once(reason: str) -> None:
+def _warn_once(reason: str, fallback: str = "the interpreted function") -> None:
     if reason not in _warned:
-        _log.warning("%s; using the interpreted function (slower, same results)", reason)
+        _log.warning("%s; using %s (slower, same results)", reason, fallback)
     _warned.add(reason)
 
 
