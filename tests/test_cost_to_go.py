@@ -68,6 +68,30 @@ def test_pads_open_a_passage_the_robot_fits_through_and_only_there(write_scenari
         assert np.allclose(obstacles, pol.stage_pad(t)) and np.allclose(walls, pol.stage_pad(t))
 
 
+def test_a_passage_the_plan_runs_into_is_opened_before_the_robot_gets_there(
+        write_scenario):
+    """The pads are capped next to the passages the robot, its reference window or its
+    last plan are in. Without the plan a robot waiting at a passage's mouth, farther from
+    its midpoint than the gap's half-width and the margin, kept the uncapped pads while its
+    plan pressed into the passage: it stalled there (MuJoCo, the regression set's
+    gen-11-004 tracked 73.6 against 49.8 with the plan, seeds 0-4, measured)."""
+    sc = load_scenario(write_scenario(CORRIDOR))
+    ctrl = make_controller("cec")
+    ctrl.reset(sc, KinematicSimulator(sc, noise=False).prediction_model())
+    far = np.array([-1.5, 0.0, 0.0])
+    ref = np.tile(far, (ctrl.options.horizon + 1, 1))
+    gaps, walls = ctrl._passages(far, ref)
+    assert np.all(np.isinf(gaps)) and np.all(np.isinf(walls))  # nothing near: all pads kept
+    plan = np.column_stack([np.full(11, 1.5), np.linspace(-1.0, 0.0, 11)])
+    ctrl._plan = plan  # a plan from well below the gap to its midpoint (1.5, 0)
+    gaps, walls = ctrl._passages(far, ref)
+    assert gaps == pytest.approx([0.25, 0.25])  # both sides of the 0.25 m gap capped
+    assert np.all(np.isinf(walls))
+    ctrl._plan = plan[:6]  # stopping 0.5 m short of the midpoint: out of reach
+    gaps, _ = ctrl._passages(far, ref)
+    assert np.all(np.isinf(gaps))
+
+
 def test_a_gap_narrower_than_the_robot_stays_closed(write_scenario):
     sc = load_scenario(write_scenario(CORRIDOR.replace(
         "[robot]", "[robot]\nradius = 0.15")))  # 0.25 m < 2 × 0.15 m: it does not fit

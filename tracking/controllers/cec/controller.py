@@ -106,12 +106,15 @@ class CecController(Controller):
         return d
 
     def _passages(self, state: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The narrowest passage of each obstacle and wall among those the robot or the
-        reference window is in (within the gap's half-width and the margin of its
-        midpoint): their pads are capped only there, not all round. Within a full-speed
-        step and the pads instead, the default scenario's C2 (0.5 m from a wall) lost its
-        margin in MuJoCo and touched (measured)."""
-        near = np.vstack([state[:2], ref[:, :2]])
+        """The narrowest passage of each obstacle and wall among those the robot, the
+        reference window or the last plan is in (within the gap's half-width and the margin
+        of its midpoint): their pads are capped only there, not all round. Within a
+        full-speed step and the pads instead, the default scenario's C2 (0.5 m from a wall)
+        lost its margin in MuJoCo and touched (measured). Without the plan, a robot at a
+        passage's mouth kept the uncapped pads while its plan pressed into the passage, and
+        waited there (MuJoCo regression set, seeds 0-4: 53.0 against 50.5 with it)."""
+        near = np.vstack([state[:2], ref[:, :2]] +
+                         ([] if self._plan is None else [self._plan[1:]]))
         return self.problem.policy.passage_gaps(self.scenario.arena, self.problem.chord_pad,
                                                 near, self.options.margin, self._passage_list)
 
