@@ -229,6 +229,7 @@ def test_report_method_and_project_cec_agree_on_the_first_control(scenario):
 @pytest.mark.parametrize("setting,words", [
     ("cec.horizon=0", "cec.horizon: must be >= 1"),
     ("cec.margin=-0.1", "cec.margin: must be"),
+    ("cec.margin=-2", "or -1 (by plant)"),
     ("cec.solver=magic", "cec.solver: must be one of"),
     ("cec.max_iter=0", "cec.max_iter: must be >= 1"),
     ("cec.slack_penalty=0", "cec.slack_penalty: must be > 0"),
@@ -257,6 +258,32 @@ def test_cec_options_reach_the_controller_through_the_registry():
     assert isinstance(controller, CecController)
     assert (controller.options.horizon, controller.options.margin,
             controller.options.solver) == (7, 0.2, "ipopt")
+
+
+def test_the_default_margin_is_by_plant_and_a_given_one_is_kept():
+    """cec.margin = -1: 0.15 m planning with the report's step, 0.10 m with the MuJoCo
+    plant's identified model (whose footprint every pad has already); the NLP's first
+    stage keeps footprint + margin from each obstacle, and the result file says which."""
+    from tracking.controllers.cec.options import MARGIN_STEPPED, MARGIN_SWEPT
+    from tracking.plants import make_simulator, plant_scenario
+
+    assert (MARGIN_STEPPED, MARGIN_SWEPT) == (0.15, 0.10)
+    sc = load_scenario("lissajous")
+    mj = plant_scenario("mujoco", sc)
+    model = make_simulator("mujoco", mj, noise=False).prediction_model()
+    for scenario, plant_model, want in ((sc, None, 0.15), (mj, model, 0.10)):
+        ctrl = make_controller("cec", {"codegen": "off"})
+        ctrl.reset(scenario, plant_model)
+        assert ctrl.given_options.margin == -1
+        assert ctrl.options.margin == pytest.approx(want)
+        assert ctrl.problem.policy.stage_pad(1) == pytest.approx(scenario.robot.radius + want)
+        assert ctrl.info()["margin"] == pytest.approx(want)
+    given = make_controller("cec", {"margin": 0.2, "codegen": "off"})
+    given.reset(mj, model)
+    assert given.options.margin == 0.2 and given.info()["margin"] == 0.2
+    with pytest.raises(ValueError, match="by plant"):  # an unresolved -1 never reaches a pad
+        from tracking.controllers.clearance import ClearancePolicy
+        ClearancePolicy.from_options(sc, cec=CecOptions())
 
 
 def test_bench_cec_writes_both_timings_and_their_ratio(tmp_path, capsys):
@@ -334,7 +361,7 @@ def test_cec_escapes_when_parked_inside_its_margin_under_noise(write_scenario):
     report's cost and no chance tightening, where the blind spot was found."""
     sc = load_scenario(write_scenario(PARKED))
     sim = KinematicSimulator(sc, noise=True)
-    pad = sc.robot.radius + CecOptions().margin
+    pad = sc.robot.radius + CecOptions().for_plant().margin  # the report's plant: 0.15
     ctrl = make_controller("cec", {"escape": True, "chance_eps": 0.0})
     results = [run(sc, sim, ctrl, seed=s) for s in range(5)]
     assert max(_longest_park(r, pad) for r in results) <= 4

@@ -52,7 +52,7 @@ def _gap_crossings(states: np.ndarray) -> int:
 
 def test_pads_open_a_passage_the_robot_fits_through_and_only_there(write_scenario):
     sc = load_scenario(write_scenario(CORRIDOR))
-    policy = ClearancePolicy.from_options(sc, cec=CecOptions())
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions().for_plant())
     gap = 0.25
     cap = sc.robot.radius + PASSAGE_SHARE * (gap / 2 - sc.robot.radius)
     for t in range(1, 10):
@@ -62,7 +62,7 @@ def test_pads_open_a_passage_the_robot_fits_through_and_only_there(write_scenari
         assert 2 * obstacles.max() < gap
         assert np.allclose(walls, policy.stage_pad(t))  # the walls are far: untouched
     default = load_scenario("lissajous")
-    pol = ClearancePolicy.from_options(default, cec=CecOptions())
+    pol = ClearancePolicy.from_options(default, cec=CecOptions().for_plant())
     for t in range(1, 10):  # no passage the default's pads close: all as before
         obstacles, walls = pol.stage_pads(t, default.arena)
         assert np.allclose(obstacles, pol.stage_pad(t)) and np.allclose(walls, pol.stage_pad(t))
@@ -95,7 +95,7 @@ def test_a_passage_the_plan_runs_into_is_opened_before_the_robot_gets_there(
 def test_a_gap_narrower_than_the_robot_stays_closed(write_scenario):
     sc = load_scenario(write_scenario(CORRIDOR.replace(
         "[robot]", "[robot]\nradius = 0.15")))  # 0.25 m < 2 × 0.15 m: it does not fit
-    policy = ClearancePolicy.from_options(sc, cec=CecOptions())
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions().for_plant())
     gaps, _ = policy.passage_gaps(sc.arena)
     assert np.all(gaps > 2 * sc.robot.radius)  # the 0.25 m gap is not one of them
     obstacles, _ = policy.stage_pads(1, sc.arena)
@@ -213,14 +213,15 @@ def test_guidance_angle_ends_a_stall_behind_an_obstacle_on_mujoco():
     round is under DETOUR longer, so the default (``guidance_angle`` 180, off) leaves the
     cost Euclidean, whose gradient points into the obstacle, and the robot turns on the
     spot behind it (tracking_error 136.5, measured). At 30 degrees the first leg's angle
-    guides it round (27.8, as the other seeds track)."""
+    guides it round (27.8, as the other seeds track). Both with the 0.15 m margin: at
+    MuJoCo's default (0.10 m, by plant) this seed no longer stalls (28.5, measured)."""
     from tracking.plants import make_simulator, plant_scenario
 
     sc = plant_scenario("mujoco", load_scenario("tracking/scenarios/held-out/mixed-18-022.toml"))
 
     def error(angle):
         r = run(sc, make_simulator("mujoco", sc, noise=True),
-                make_controller("cec", {"guidance_angle": angle}), seed=4)
+                make_controller("cec", {"guidance_angle": angle, "margin": 0.15}), seed=4)
         assert r.metrics["collisions"] == 0
         return r.metrics["tracking_error"]
 

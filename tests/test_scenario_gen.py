@@ -187,7 +187,7 @@ def test_polygon_has_sharp_corners_and_an_obstacle_on_one():
 def test_corridor_gap_is_under_twice_cecs_margin_and_over_the_robot():
     from tracking.controllers.cec.options import CecOptions
 
-    margin = CecOptions().margin
+    margin = CecOptions().for_plant().margin  # the report's plant's (0.15 m)
     for g in generate(10, 2, "corridor"):
         sc = g.scenario
         (ax, ay, ar), (bx, by, br) = sc.arena.obstacles[:2]

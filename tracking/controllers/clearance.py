@@ -110,6 +110,9 @@ class ClearancePolicy:
         values: dict[str, Any] = {"radius": scenario.robot.radius,
                                   "sigma": max(scenario.noise.sigma[:2])}
         if cec is not None:
+            if cec.margin < 0:
+                raise ValueError("cec.margin = -1 is resolved by plant first: "
+                                 "CecOptions.for_plant(model)")
             values.update(margin=cec.margin, chance_eps=cec.chance_eps,
                           chance_stages=cec.chance_stages, escape_margin=cec.escape_margin)
         if safety is not None:

@@ -27,8 +27,13 @@ class CecController(Controller):
     avoids_obstacles = True
     Options = CecOptions
 
+    def __init__(self, options: CecOptions | None = None):
+        super().__init__(options)
+        self.given_options = self.options  # as given; ``options``: resolved by plant at reset
+
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
+        self.options = self.given_options.for_plant(self.model)
         self.solvers = build_solvers(scenario, self.options, self.model)
         self.problem = self.solvers.problem
         if self.options.rescue:  # built here, not inside the first step that needs it

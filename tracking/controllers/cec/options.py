@@ -3,14 +3,24 @@ written once, in :class:`tracking.controllers.clearance.ClearancePolicy`."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, replace
+from typing import Any, Literal
 
 import numpy as np
 
 from tracking.core.errors import OptionError
 
 SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
+# cec.margin=-1 by plant (seeds 0-4, noise on, filter off, measured). The report's plant:
+# 0.15 (~3.7 sigma of the default noise); 0.10 let 8 of the regression set's 150 runs
+# touch against none (37.6 against 39.9). MuJoCo, whose footprint (0.1 m) is in every pad
+# already: 0.10 tracked the regression set 46.8 against 0.15's 50.5 (1 run of 150
+# touching against 2), 30 new mixed scenarios 79.8 against 80.2 (33 of 150 against 34;
+# better in every family but clutter) and the default scenario 51.4 against 54.8 (seeds
+# 0-19, none touching); checked on the held-out set before adopting it: 64.6 against 66.9,
+# 19 runs of 150 touching against 18 (191 contact steps against 199).
+MARGIN_STEPPED = 0.15
+MARGIN_SWEPT = 0.10
 HESSIANS = ("auto", "exact", "gauss-newton")
 CODEGENS = ("auto", "on", "off")
 COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
@@ -24,7 +34,9 @@ class CecOptions:
 
     horizon: int = 10  # T, control steps predicted
     # The obstacle distances: their meaning is ClearancePolicy's (controllers/clearance.py).
-    margin: float = 0.15  # [m] the planning margin
+    # The planning margin [m]; -1: by plant (:meth:`for_plant`), MARGIN_STEPPED on the
+    # report's plant, MARGIN_SWEPT on one that moves continuously (MuJoCo).
+    margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
     solver: Literal["auto", "sqp", "ipopt", "fatrop"] = "auto"  # see the package docstring
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
@@ -88,8 +100,9 @@ class CecOptions:
         if self.horizon > MAX_HORIZON:
             raise OptionError("horizon", f"must be <= {MAX_HORIZON} steps (the NLP and its "
                               f"time per step grow with it), got {self.horizon}")
-        if not np.isfinite(self.margin) or self.margin < 0:
-            raise OptionError("margin", f"must be a finite number >= 0 [m], got {self.margin}")
+        if not np.isfinite(self.margin) or (self.margin < 0 and self.margin != -1):
+            raise OptionError("margin", f"must be a finite number >= 0 [m], or -1 (by "
+                              f"plant), got {self.margin}")
         if not np.isfinite(self.chance_penalty) or self.chance_penalty < 0:
             raise OptionError("chance_penalty", f"must be a finite number >= 0, "
                               f"got {self.chance_penalty}")
@@ -142,3 +155,12 @@ class CecOptions:
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
                 raise OptionError(key, f"must be > 0, got {value}")
+
+    def for_plant(self, model: Any = None) -> CecOptions:
+        """These options with ``margin = -1`` resolved for the plant whose prediction
+        ``model`` CEC plans with (None: the report's plant): ``MARGIN_SWEPT`` where the model
+        moves continuously (``model.swept``, MuJoCo), else ``MARGIN_STEPPED``."""
+        if self.margin >= 0:
+            return self
+        swept = bool(getattr(model, "swept", False))
+        return replace(self, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
