@@ -262,9 +262,11 @@ def test_cec_options_reach_the_controller_through_the_registry():
 
 def test_the_default_margin_is_by_plant_and_a_given_one_is_kept():
     """cec.margin = -1: 0.15 m planning with the report's step, 0.10 m with the MuJoCo
-    plant's identified model (whose footprint every pad has already); the NLP's first
-    stage keeps footprint + margin from each obstacle, and the result file says which."""
+    plant's identified model (whose footprint every pad has already), 0.15 m again under a
+    safety filter (whose set keeps more room than a 0.10 m plan); the NLP's first stage
+    keeps footprint + margin from each obstacle, and the result file says which."""
     from tracking.controllers.cec.options import MARGIN_STEPPED, MARGIN_SWEPT
+    from tracking.controllers.safety import wrap_safety
     from tracking.plants import make_simulator, plant_scenario
 
     assert (MARGIN_STEPPED, MARGIN_SWEPT) == (0.15, 0.10)
@@ -281,6 +283,12 @@ def test_the_default_margin_is_by_plant_and_a_given_one_is_kept():
     given = make_controller("cec", {"margin": 0.2, "codegen": "off"})
     given.reset(mj, model)
     assert given.options.margin == 0.2 and given.info()["margin"] == 0.2
+    inner = make_controller("cec", {"codegen": "off"})
+    wrapped = wrap_safety(inner, {"filter": True})
+    assert wrapped.inner is inner and inner.filtered
+    inner.reset(mj, model)  # as the filter's reset does, without computing its set here
+    assert inner.options.margin == pytest.approx(0.15)
+    assert inner.problem.policy.stage_pad(1) == pytest.approx(mj.robot.radius + 0.15)
     with pytest.raises(ValueError, match="by plant"):  # an unresolved -1 never reaches a pad
         from tracking.controllers.clearance import ClearancePolicy
         ClearancePolicy.from_options(sc, cec=CecOptions())

@@ -41,6 +41,8 @@ class Controller(ABC):
     #: True when the controller keeps clear of obstacles and walls itself (the safety
     #: filter then keeps no extra margin of its own, see tracking.controllers.clearance)
     avoids_obstacles: ClassVar[bool] = False
+    #: True once a safety filter (a :class:`Wrapper`) is around this controller
+    filtered: bool = False
 
     def __init__(self, options: Any = None):
         self.options = options if options is not None else self.Options()
@@ -89,6 +91,7 @@ class Wrapper(Controller):
     def __init__(self, inner: Controller, options: Any = None):
         super().__init__(options)
         self.inner = inner
+        inner.filtered = True
         self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
         self.interventions = 0
 

@@ -33,7 +33,7 @@ class CecController(Controller):
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
-        self.options = self.given_options.for_plant(self.model)
+        self.options = self.given_options.for_plant(self.model, self.filtered)
         self.solvers = build_solvers(scenario, self.options, self.model)
         self.problem = self.solvers.problem
         if self.options.rescue:  # built here, not inside the first step that needs it

@@ -18,7 +18,10 @@ SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
 # touching against 2), 30 new mixed scenarios 79.8 against 80.2 (33 of 150 against 34;
 # better in every family but clutter) and the default scenario 51.4 against 54.8 (seeds
 # 0-19, none touching); checked on the held-out set before adopting it: 64.6 against 66.9,
-# 19 runs of 150 touching against 18 (191 contact steps against 199).
+# 19 runs of 150 touching against 18 (191 contact steps against 199). Under a safety
+# filter 0.15 on both plants: the probability filter's set keeps more room than a 0.10 plan,
+# and replaced every step CEC tracked the default scenario on MuJoCo 256.8 against 95.8
+# (seeds 0-19; the regression set 59.3 against 57.5).
 MARGIN_STEPPED = 0.15
 MARGIN_SWEPT = 0.10
 HESSIANS = ("auto", "exact", "gauss-newton")
@@ -34,8 +37,8 @@ class CecOptions:
 
     horizon: int = 10  # T, control steps predicted
     # The obstacle distances: their meaning is ClearancePolicy's (controllers/clearance.py).
-    # The planning margin [m]; -1: by plant (:meth:`for_plant`), MARGIN_STEPPED on the
-    # report's plant, MARGIN_SWEPT on one that moves continuously (MuJoCo).
+    # The planning margin [m]; -1: by plant (:meth:`for_plant`), MARGIN_SWEPT on one that
+    # moves continuously (MuJoCo) without a safety filter, else MARGIN_STEPPED.
     margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
     solver: Literal["auto", "sqp", "ipopt", "fatrop"] = "auto"  # see the package docstring
@@ -156,11 +159,12 @@ class CecOptions:
             if not np.isfinite(value) or value <= 0:
                 raise OptionError(key, f"must be > 0, got {value}")
 
-    def for_plant(self, model: Any = None) -> CecOptions:
+    def for_plant(self, model: Any = None, filtered: bool = False) -> CecOptions:
         """These options with ``margin = -1`` resolved for the plant whose prediction
         ``model`` CEC plans with (None: the report's plant): ``MARGIN_SWEPT`` where the model
-        moves continuously (``model.swept``, MuJoCo), else ``MARGIN_STEPPED``."""
+        moves continuously (``model.swept``, MuJoCo) and no safety filter is around CEC
+        (``filtered``), else ``MARGIN_STEPPED``."""
         if self.margin >= 0:
             return self
-        swept = bool(getattr(model, "swept", False))
+        swept = bool(getattr(model, "swept", False)) and not filtered
         return replace(self, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
