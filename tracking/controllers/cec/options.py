@@ -11,6 +11,10 @@ import numpy as np
 from tracking.core.errors import OptionError
 
 SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
+HESSIANS = ("auto", "exact", "gauss-newton")
+CODEGENS = ("auto", "on", "off")
+COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
+MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 # cec.margin=-1 by plant (seeds 0-4, noise on, filter off, measured). The report's plant:
 # 0.15 (~3.7 sigma of the default noise); 0.10 let 8 of the regression set's 150 runs
 # touch against none (37.6 against 39.9). MuJoCo, whose footprint (0.1 m) is in every pad
@@ -21,13 +25,9 @@ SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
 # 19 runs of 150 touching against 18 (191 contact steps against 199). Under a safety
 # filter 0.15 on both plants: the probability filter's set keeps more room than a 0.10 plan,
 # and replaced every step CEC tracked the default scenario on MuJoCo 256.8 against 95.8
-# (seeds 0-19; the regression set 59.3 against 57.5).
+# (seeds 0-19; the regression set level, 59.3 against 60.8).
 MARGIN_STEPPED = 0.15
 MARGIN_SWEPT = 0.10
-HESSIANS = ("auto", "exact", "gauss-newton")
-CODEGENS = ("auto", "on", "off")
-COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
-MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 
 
 @dataclass(frozen=True)
