@@ -104,8 +104,7 @@ class CecOptions:
             raise OptionError("horizon", f"must be <= {MAX_HORIZON} steps (the NLP and its "
                               f"time per step grow with it), got {self.horizon}")
         if not np.isfinite(self.margin) or (self.margin < 0 and self.margin != -1):
-            raise OptionError("margin", f"must be a finite number >= 0 [m], or -1 (by "
-                              f"plant), got {self.margin}")
+            raise OptionError("margin", f"must be >= 0 [m], or -1 (by plant), got {self.margin}")
         if not np.isfinite(self.chance_penalty) or self.chance_penalty < 0:
             raise OptionError("chance_penalty", f"must be a finite number >= 0, "
                               f"got {self.chance_penalty}")
