@@ -39,7 +39,7 @@ class CecProblem:
 
     def __init__(self, scenario: Scenario, options: CecOptions, model: PlantModel,
                  value: ValueTable | None = None):
-        options = options.for_plant(model)  # margin = -1: the plant's (unfiltered) margin
+        options = options.for_plant(model)  # -1: unfiltered; CecController's come resolved
         self.T = T = options.horizon
         self.options, self.model, self.value = options, model, value
         self.scenario = scenario

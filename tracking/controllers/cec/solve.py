@@ -242,7 +242,6 @@ def build_solvers(scenario: Scenario, options: CecOptions,
     """The NLP and its solvers for ``scenario``, ``options`` and the plant's ``model`` (the
     Euler step when None), built on first use only."""
     model = model if model is not None else EulerModel()
-    options = options.for_plant(model)
     key = (scenario.fingerprint(), options, model)
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
