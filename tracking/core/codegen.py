@@ -121,8 +121,9 @@ def compile_c(write: Callable[[str], None], target: Path, compiler: str, what: s
             out = Path(tmp) / target.name
             start = time.perf_counter()
             _log.log(level, "compiling %s to %s (once per cache) ...", what, target)
-            proc = subprocess.run([compiler, *FLAGS, *extra_flags, *cpu_target(compiler)[0],
-                                   str(Path(tmp) / "gen.c"), "-o", str(out)],
+            # extra flags after the source: libraries to link (-l) must follow it
+            proc = subprocess.run([compiler, *FLAGS, *cpu_target(compiler)[0],
+                                   str(Path(tmp) / "gen.c"), "-o", str(out), *extra_flags],
                                   capture_output=True, text=True)
             if proc.returncode != 0:
                 lines = (proc.stderr or proc.stdout).strip().splitlines()
@@ -230,6 +231,93 @@ def compiled_batch(fn: ca.Function, kind: str) -> Batch | None:
     return _loaded(str(target), fn)
 
 
+_CALL_C = """
+/* {name} on one dense argument list [input 0, input 1, ...] at `in`, its output at `out`;
+   returns {name}'s flag (0: success). Work buffers are static: one call at a time
+   (tracking.core.codegen.Call holds a lock). */
+static const casadi_real* {name}_arg[{sz_arg}];
+static casadi_real* {name}_res[{sz_res}];
+static casadi_int {name}_iw[{sz_iw}];
+static casadi_real {name}_w[{sz_w}];
+int {name}_call(const casadi_real* in, casadi_real* out) {{
+{set_args}
+  {name}_res[0] = out;
+  return {name}({name}_arg, {name}_res, {name}_iw, {name}_w, 0);
+}}
+"""
+
+
+class Call:
+    """A compiled function of dense inputs and one dense output, called on one set of
+    inputs: ``call(a_1, ..., a_k)`` returns (flag, output), flag the function's own (0:
+    success; a failed solver inside it, for one), through ctypes (a few µs a call)."""
+
+    def __init__(self, path: Path, fn: ca.Function):
+        self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+        self.n_out = fn.size1_out(0) * fn.size2_out(0)
+        self._cols = np.cumsum([0, *self.sizes])
+        self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
+        self._fn = getattr(self._lib, f"{fn.name()}_call")
+        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+        self._fn.restype = ctypes.c_int
+        self._in = np.empty(int(self._cols[-1]))
+        self._out = np.empty(self.n_out)
+        self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
+        self._lock = threading.Lock()
+
+    def __call__(self, *arrays) -> tuple[int, np.ndarray]:
+        c = self._cols
+        with self._lock:
+            for j, a in enumerate(arrays):
+                self._in[c[j]:c[j + 1]] = a
+            self._out[:] = np.nan
+            flag = self._fn(self._ptrs[0], self._ptrs[1])
+            return int(flag), self._out.copy()
+
+
+def _write_call(fn: ca.Function, name: str) -> None:
+    """The C of ``fn`` and of its one-call entry (``_CALL_C``) into the file ``name``."""
+    fn.generate(name, {"with_header": False})
+    sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+    offsets = np.cumsum([0, *sizes])
+    set_args = "\n".join(f"  {fn.name()}_arg[{j}] = in + {offsets[j]};"
+                         for j in range(len(sizes)))
+    with open(name, "a") as fh:
+        fh.write(_CALL_C.format(
+            name=fn.name(), set_args=set_args, sz_arg=max(fn.sz_arg(), 1),
+            sz_res=max(fn.sz_res(), 1), sz_iw=max(fn.sz_iw(), 1), sz_w=max(fn.sz_w(), 1)))
+
+
+def casadi_solver_flags(*libraries: str) -> tuple[str, ...]:
+    """Compiler flags for generated C that calls solvers bundled in CasADi's wheel (their
+    headers, and ``libraries``, e.g. ``daqp``, linked from the wheel's directory)."""
+    root = Path(ca.__file__).parent
+    return (f"-I{root / 'include'}", f"-L{root}", *(f"-l{lib}" for lib in libraries),
+            f"-Wl,-rpath,{root}")
+
+
+def compiled_call(fn: ca.Function, kind: str, extra_flags: tuple[str, ...] = ()
+                  ) -> Call | None:
+    """``fn`` (dense inputs, one dense output) compiled for single calls (:class:`Call`,
+    cached under ``cache_root()/kind``, keyed by its serialized expression and
+    :func:`key_fields`, ``extra_flags`` included), or None where compiling is off, no
+    compiler is found or the compile fails (said once on the logger ``tracking``)."""
+    compiler = None if switched_off() else find_compiler()
+    if compiler is None:
+        return None
+    text = json.dumps({"fn": hashlib.sha256(fn.serialize().encode()).hexdigest(),
+                       "call": _CALL_C, **key_fields(compiler, extra_flags)}, sort_keys=True)
+    key = hashlib.sha256(text.encode()).hexdigest()[:20]
+    target = cache_root() / kind / f"{fn.name()}_{key}.so"
+    if not target.exists():
+        failed = compile_c(lambda name: _write_call(fn, name), target, compiler, fn.name(),
+                           extra_flags)
+        if failed is not None:
+            _warn_once(f"the C compiler {compiler} failed on {fn.name()}: {failed}")
+            return None
+    return Call(target, fn)
+
+
 @functools.lru_cache(maxsize=16)
 def compiled_library(source: str, kind: str, name: str, what: str,
                      extra_flags: tuple[str, ...] = EXACT) -> ctypes.CDLL | None:
@@ -267,5 +355,6 @@ def _warn_once(reason: str, fallback: str = "the interpreted function") -> None:
 
 
 __all__ = ["COMPILER_ENV", "DEFAULT_COMPILERS", "EXACT", "FLAGS", "NATIVE", "SWITCH_ENV",
-           "Batch", "cache_root", "compile_c", "compiled_batch", "compiled_library", "cpu_target",
+           "Batch", "Call", "cache_root", "casadi_solver_flags", "compile_c", "compiled_batch",
+           "compiled_call", "compiled_library", "cpu_target",
            "find_compiler", "key_fields", "switched_off"]

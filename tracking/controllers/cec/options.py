@@ -10,7 +10,7 @@ import numpy as np
 
 from tracking.core.errors import OptionError
 
-SOLVERS = ("auto", "sqp", "ipopt", "fatrop")
+SOLVERS = ("auto", "sqp", "ipopt", "fatrop", "rti")
 HESSIANS = ("auto", "exact", "gauss-newton")
 CODEGENS = ("auto", "on", "off")
 COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
@@ -41,12 +41,15 @@ class CecOptions:
     # moves continuously (MuJoCo) without a safety filter, else MARGIN_STEPPED.
     margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["auto", "sqp", "ipopt", "fatrop"] = "auto"  # see the package docstring
+    solver: Literal["auto", "sqp", "ipopt", "fatrop", "rti"] = "auto"  # see the package docstring
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
     # model, less robust).
     hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
     dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
     max_iter: int = 30  # solver iterations per step
+    # solver=rti: Gauss-Newton QPs a step at most (controllers/cec/rti.py); fewer when a
+    # step moves no control more than 1e-3.
+    rti_iterations: int = 1
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
@@ -116,6 +119,12 @@ class CecOptions:
         if self.solver == "fatrop" and self.hessian == "gauss-newton":
             raise OptionError("hessian", "gauss-newton is not available with solver=fatrop "
                               "(it takes the Lagrangian's Hessian)")
+        if self.solver == "rti" and self.hessian == "exact":
+            raise OptionError("hessian", "solver=rti takes the Gauss-Newton Hessian "
+                              "(auto or gauss-newton), not exact")
+        if self.solver == "rti" and self.cost_to_go == "gpi":
+            raise OptionError("solver", "rti is not available with cost_to_go=gpi (its "
+                              "terminal value's curvature is not kept convex)")
         if not np.isfinite(self.dual_tol):
             raise OptionError("dual_tol", f"must be a finite number, got {self.dual_tol}")
         if self.solver not in SOLVERS:
@@ -139,6 +148,8 @@ class CecOptions:
                               f"got {self.guidance_angle}")
         if self.max_obstacles < 1:
             raise OptionError("max_obstacles", f"must be >= 1, got {self.max_obstacles}")
+        if not 1 <= self.rti_iterations <= 50:
+            raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
         if not -1 <= self.path_points <= 8:

@@ -19,6 +19,7 @@ from tracking.controllers.cec import compiled
 from tracking.controllers.cec.cost_to_go import value_table_for
 from tracking.controllers.cec.options import CecOptions
 from tracking.controllers.cec.problem import CecProblem
+from tracking.controllers.cec.rti import RealTimeIteration
 from tracking.controllers.cec.stagewise import StagewiseNlp
 from tracking.plants.prediction import EulerModel, PlantModel
 from tracking.problem.scenario import Scenario
@@ -93,12 +94,19 @@ class CecSolvers:
         self.hessian = "exact" if self._gn_hessian is None else "gauss-newton"
         # FATROP solves the same NLP in its stage order (.stagewise), exact Hessian only.
         self.stagewise: StagewiseNlp | None = None
-        if self.solver_name == "fatrop":
+        self.rti: RealTimeIteration | None = None
+        if self.solver_name in ("fatrop", "rti"):
             self.stagewise = st = StagewiseNlp(pb, pb.scenario)
             self._stage_bounds = [ca.DM(st.lbx), ca.DM(st.ubx), ca.DM(st.lbg), ca.DM(st.ubg)]
-            self.solver = self._fatrop(options, warm=options.warm_start)
             self.cold_solver = self._fatrop(dataclasses.replace(
                 options, max_iter=max(options.max_iter, FATROP_COLD_ITER)), warm=False)
+            if self.solver_name == "rti":
+                start = time.perf_counter()
+                self.rti = RealTimeIteration(pb, options.rti_iterations)
+                self.build_s += time.perf_counter() - start
+                self.solver = self.cold_solver
+            else:
+                self.solver = self._fatrop(options, warm=options.warm_start)
         else:
             self.solver = (self._ipopt(options.warm_start, options.max_iter)
                            if self.solver_name == "ipopt" else self._sqp(options))
@@ -201,6 +209,13 @@ class CecSolvers:
         list of numpy arrays and the results come out as their nonzeros: a DM built in
         Python for each argument and a dense copy of each result cost 0.3 ms a call
         (measured), a third of that this way."""
+        if self.rti is not None and not (rescue or cold):
+            self.last_solver = None
+            w = self.rti.solve(w0, p)
+            if w is None:
+                w = np.full(self.problem.nw, np.nan)
+            return w, np.zeros(self.problem.ng), np.zeros(self.problem.nw), np.zeros(
+                self.problem.ng)
         solver = (self.rescue_solver if rescue else
                   self.cold_solver if cold and self.cold_solver is not None else self.solver)
         self.last_solver = solver
@@ -216,6 +231,10 @@ class CecSolvers:
     def stats(self) -> dict:
         """The last call's statistics, FATROP's iteration limit named as IPOPT's where its
         iterate is usable (from a cold start, ``FATROP_MAX_ITER``)."""
+        if self.last_solver is None:  # the real-time iteration's
+            rti = self.rti
+            return {"return_status": rti.status, "iter_count": rti.qps,
+                    "success": rti.status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded")}
         try:
             stats = dict(self.last_solver.stats())
         except RuntimeError:  # CasADi could not name the status (seen with qrqp): a failure

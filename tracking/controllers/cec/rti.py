@@ -1,0 +1,195 @@
+"""CEC's real-time iteration (``cec.solver=rti``): Gauss-Newton SQP on the condensed NLP,
+one small dense QP per iteration, a few iterations a step at most.
+
+The NLP is :class:`CecProblem`'s (the same cost, the same plant model, the same position
+constraints, built by the same methods on the same parameters ``p``), with the predicted
+errors eliminated: e_{t+1} = F(e_t + r_t, u_t, u_{t-1}) − r_{t+1} is rolled out from the
+controls (single shooting), so the variables are ``z = [u_0..u_{T-1}, s(, b)]`` (controls,
+slacks and, where it costs less than the slack, the tightening band) and the dynamics hold
+exactly at every iterate. One iteration linearizes at z:
+
+    min_Δ  ½ Δᵀ H Δ + ∇f(z)ᵀ Δ   s.t.  c(z) + ∇c(z) Δ ≥ 0,  z_min ≤ z + Δ ≤ z_max,
+
+with H the Gauss-Newton Hessian: the cost's own curvature through the rollout's
+sensitivities J = ∂e/∂u, H = H_uu + Jᵀ H_ee J (the heading term's curvature clipped at
+zero where it turns negative, so H is positive semidefinite), no curvature of the
+dynamics or the obstacle distances (a linearized distance ‖p − c‖ ≥ r is the tangent
+half-plane, which lies inside the free set), and ``SLACK_CURVATURE`` on the slacks, whose
+cost is linear, so that the QP is strictly convex. DAQP (a dual active-set solver,
+bundled in CasADi's wheel) solves it. The full step is taken (no line search, as an RTI
+does); the iterations stop when the step is below ``step_tol`` or after ``max_qps``.
+
+One function computes H, the gradient, c and ∇c (and the rollout) for a given (z, p): it is
+compiled to C and cached on disk like CEC's other libraries (:func:`compiled_call`), or
+interpreted where no compiler is found. The solve policy (:mod:`.solve`) starts it from
+the previous solution shifted by one step, and when it fails (a QP that DAQP cannot
+solve, a non-finite iterate) retries the step with FATROP's full solve, then IPOPT.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from tracking.controllers.cec.problem import CecProblem
+from tracking.core.codegen import casadi_solver_flags, compiled_call
+
+SLACK_CURVATURE = 1.0  # per m² of slack; against slack_penalty's 1e4 per m, negligible
+STEP_TOL = 1e-3  # [control units] an iteration moving no control more than this: converged
+MAX_QPS = 3  # QPs a step at most
+# A QP solution violating its own linearized constraints by more than this has failed.
+QP_FEASIBILITY = 1e-6
+
+
+class RealTimeIteration:
+    """Gauss-Newton SQP on the condensed NLP of ``pb`` (see the module docstring);
+    :meth:`solve` maps a canonical ``w`` (:class:`CecProblem`'s order) to the next."""
+
+    def __init__(self, pb: CecProblem, max_qps: int = MAX_QPS, step_tol: float = STEP_TOL):
+        self.problem, self.max_qps, self.step_tol = pb, max_qps, step_tol
+        T, S = pb.T, pb.ns
+        self.has_band = hb = S > 0 and pb.options.chance_penalty < pb.options.slack_penalty
+        sym = pb.symbols
+        e0, ref, u_prev, offsets, dt = (sym[k] for k in ("e0", "ref", "u_prev", "offsets",
+                                                         "dt"))
+        U = ca.SX.sym("u", 2, T)
+        s = ca.SX.sym("s", S)
+        band = ca.SX.sym("b", S) if hb else ca.DM.zeros(S)
+        z = ca.vertcat(ca.vec(U), s, *([band] if hb else []))
+        self.nz = nz = z.shape[0]
+        # The rollout (errors e_1..e_T) and its sensitivity J = ∂e/∂u, by the chain rule
+        # through each step's Jacobians (a few directions a step, where differentiating
+        # the whole rollout sweeps it once per control).
+        xs, us, ups = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("u_prev", 2)
+        nxt = pb.model.step(xs, us, ups, dt)
+        step = ca.Function("step", [xs, us, ups, dt], [
+            nxt, ca.jacobian(nxt, xs), ca.jacobian(nxt, us), ca.jacobian(nxt, ups)])
+        errs, prev = [e0], u_prev
+        n_path = pb.path_points
+        rows = []  # ∂e_{t+1}/∂u, (3, 2T) each
+        Jt = ca.SX.zeros(3, 2 * T)
+        for t in range(T):
+            nxt, At, Bt, Ct = step(errs[t] + ref[:, t], U[:, t], prev, dt)
+            errs.append(nxt - ref[:, t + 1])
+            Jt = At @ Jt
+            Jt[:, 2 * t:2 * t + 2] += Bt
+            if t > 0:
+                Jt[:, 2 * t - 2:2 * t] += Ct
+            rows.append(Jt)
+            prev = U[:, t]
+        E = ca.horzcat(*errs[1:])
+        # The cost and the constraints as functions of free errors ``Ev`` (whose chord
+        # points follow from them): their derivatives need no model, and the rollout's
+        # sensitivity J = ∂e/∂u, computed once, carries them to u (the chain rule).
+        Ev = ca.SX.sym("ev", 3, T)
+        free = [e0] + [Ev[:, t] for t in range(T)]
+        free_inside = [[free[t] + ref[:, t] + (i / (n_path + 1)) *
+                        (free[t + 1] + ref[:, t + 1] - free[t] - ref[:, t])
+                        for i in range(1, n_path + 1)] for t in range(T)]
+        cost_errs = [e0] + [ca.vertcat(Ev[:2, t] + offsets[:, t], Ev[2, t]) for t in range(T)]
+        f_free = pb._cost(pb.scenario, cost_errs, U, s, band)
+        c_free = ca.vertcat(*pb._positions(pb.scenario, free, ref, free_inside, s + band))
+        ev = ca.vec(Ev)
+        H_ee = ca.hessian(f_free, ev)[0]
+        for i in range(2, 3 * T, 3):  # the heading term's curvature, clipped at zero
+            H_ee[i, i] = ca.fmax(H_ee[i, i], 0.0)
+        H_uu = ca.hessian(f_free, ca.vec(U))[0]
+        g_e, g_z = ca.gradient(f_free, ev), ca.gradient(f_free, z)
+        A_e, A_z = ca.jacobian(c_free, ev), ca.jacobian(c_free, z)
+        J = ca.vertcat(*rows)
+        n_extra = nz - 2 * T
+        J_z = ca.horzcat(J, ca.SX.zeros(3 * T, n_extra))
+        H_ee, H_uu, g_e, g_z, A_e, A_z, c = ca.substitute(
+            [H_ee, H_uu, g_e, g_z, A_e, A_z, c_free], [ev], [ca.vec(E)])
+        roll_out = ca.vec(E)
+        H = ca.blockcat([[H_uu + J.T @ H_ee @ J, ca.SX.zeros(2 * T, n_extra)],
+                         [ca.SX.zeros(n_extra, 2 * T), SLACK_CURVATURE * ca.SX.eye(n_extra)]])
+        grad = g_z + J_z.T @ g_e
+        A = A_z + A_e @ J_z
+        self.nc = nc = c.shape[0]
+        lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
+                                                     ca.densify(c), ca.densify(A)])
+        roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vec(E)])
+        # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
+        n_u, n_s = 2 * T, S
+        self.lbz = np.concatenate([pb.lbx[:n_u], np.zeros(n_s), np.zeros(n_s if hb else 0)])
+        self.ubz = np.concatenate([pb.ubx[:n_u], np.full(n_s, np.inf),
+                                   pb.band_max if hb else np.zeros(0)])
+        iterate = self._iteration(lin, roll, pb.np)
+        # Compiled with DAQP's C (CasADi's wheel ships it); else interpreted, with the
+        # scenario's numbers folded into the NLP's functions.
+        self._call = compiled_call(iterate, "cec", casadi_solver_flags("daqp"))
+        self.compiled = self._call is not None
+        if not self.compiled:
+            fold = [pb._numbers], [ca.DM(pb.number_values)]
+            lin = ca.Function(lin.name(), [z, pb.p], ca.substitute(list(lin(z, pb.p)), *fold))
+            roll = ca.Function(roll.name(), [z, pb.p], ca.substitute([roll(z, pb.p)], *fold))
+            self._interpreted = self._iteration(lin, roll, pb.np)
+        self.qps = 0  # QPs of the last solve
+        self.status = "unsolved"
+
+    def _iteration(self, lin: ca.Function, roll: ca.Function, n_p: int) -> ca.Function:
+        """One iteration as one function of (z, p): linearize, solve the QP, take the step;
+        its output ``[z⁺, e(z⁺), ‖Δu‖∞, v]``, v the QP solution's largest violation of its
+        own constraints and bounds."""
+        nz, nc = self.nz, self.nc
+        qp = ca.conic("cec_rti_qp", "daqp", {"h": ca.Sparsity.dense(nz, nz),
+                                             "a": ca.Sparsity.dense(nc, nz)},
+                      {"error_on_fail": False, "print_time": False})
+        z, p = ca.MX.sym("z", nz), ca.MX.sym("p", n_p)
+        H, g, c, A = lin(z, p)
+        lbz, ubz = ca.DM(self.lbz), ca.DM(self.ubz)
+        step = qp(h=H, g=g, a=A, lba=-c, uba=ca.DM.inf(nc), lbx=lbz - z, ubx=ubz - z)["x"]
+        violation = ca.mmax(ca.vertcat(-(c + A @ step), lbz - z - step, z + step - ubz, 0))
+        znew = ca.fmin(ca.fmax(z + step, lbz), ubz)
+        n_u = 2 * self.problem.T
+        return ca.Function("cec_rti_step", [z, p], [ca.vertcat(
+            znew, roll(znew, p), ca.mmax(ca.fabs(step[:n_u])), violation)])
+
+    def _step(self, z: np.ndarray, p: np.ndarray) -> np.ndarray | None:
+        """One iteration's output (see :meth:`_iteration`), None when its QP failed."""
+        if self._call is not None:
+            flag, out = self._call(z, p)
+            return out if flag == 0 else None
+        try:
+            return np.asarray(self._interpreted(z, p)).ravel()
+        except RuntimeError:
+            return None
+
+    def to_z(self, w: np.ndarray) -> np.ndarray:
+        """The condensed variables of a canonical ``w``."""
+        pb = self.problem
+        i = pb.nu + pb.ne
+        parts = [w[:pb.nu], w[i:i + pb.ns]]
+        if self.has_band:
+            parts.append(w[i + pb.ns:])
+        return np.clip(np.concatenate(parts), self.lbz, self.ubz)
+
+    def to_w(self, z: np.ndarray, E: np.ndarray) -> np.ndarray:
+        """The canonical ``w`` of condensed ``z`` and its rollout ``E`` (3T, column-major)."""
+        pb = self.problem
+        band = z[pb.nu + pb.ns:] if self.has_band else np.zeros(pb.nb)
+        return np.concatenate([z[:pb.nu], E, z[pb.nu:pb.nu + pb.ns], band])
+
+    def solve(self, w0: np.ndarray, p: np.ndarray) -> np.ndarray | None:
+        """Up to ``max_qps`` Gauss-Newton steps from ``w0``: the canonical ``w`` reached
+        (its errors the exact rollout of its controls), or None when a QP failed."""
+        z = self.to_z(w0)
+        nz, ne = self.nz, self.problem.ne
+        self.qps, self.status = 0, "Maximum_Iterations_Exceeded"
+        E = None
+        for _ in range(self.max_qps):
+            out = self._step(z, p)
+            self.qps += 1
+            if out is None or not (np.all(np.isfinite(out))
+                                   and out[-1] <= QP_FEASIBILITY):
+                self.status = "rti_qp_failed"
+                return None
+            z, E = out[:nz], out[nz:nz + ne]
+            if out[-2] <= self.step_tol:
+                self.status = "Solve_Succeeded"
+                break
+        return self.to_w(z, E)
+
+
+__all__ = ["MAX_QPS", "SLACK_CURVATURE", "STEP_TOL", "RealTimeIteration"]
