@@ -130,8 +130,8 @@ class RealTimeIteration:
 
     def _iteration(self, lin: ca.Function, roll: ca.Function, n_p: int) -> ca.Function:
         """One iteration as one function of (z, p): linearize, solve the QP, take the step;
-        its output ``[z⁺, e(z⁺), ‖Δu‖∞, v]``, v the QP solution's largest violation of its
-        own constraints and bounds."""
+        its output ``[z⁺, e(z⁺), ‖Δu‖∞, Σ, v]``, Σ a sum of all its numbers (NaN when any
+        is), v the QP solution's largest violation of its own constraints and bounds."""
         nz, nc = self.nz, self.nc
         qp = ca.conic("cec_rti_qp", "daqp", {"h": ca.Sparsity.dense(nz, nz),
                                              "a": ca.Sparsity.dense(nc, nz)},
@@ -143,8 +143,12 @@ class RealTimeIteration:
         violation = ca.mmax(ca.vertcat(-(c + A @ step), lbz - z - step, z + step - ubz, 0))
         znew = ca.fmin(ca.fmax(z + step, lbz), ubz)
         n_u = 2 * self.problem.T
+        # A sum that any NaN of the QP's data or solution makes NaN (max and clipping skip
+        # them).
+        check = ca.sum1(step) + ca.sum1(g) + ca.sum1(c) + ca.sum1(ca.vec(H)) + ca.sum1(
+            ca.vec(A)) + ca.sum1(z)
         return ca.Function("cec_rti_step", [z, p], [ca.vertcat(
-            znew, roll(znew, p), ca.mmax(ca.fabs(step[:n_u])), violation)])
+            znew, roll(znew, p), ca.mmax(ca.fabs(step[:n_u])), check, violation)])
 
     def _step(self, z: np.ndarray, p: np.ndarray) -> np.ndarray | None:
         """One iteration's output (see :meth:`_iteration`), None when its QP failed."""
@@ -186,7 +190,7 @@ class RealTimeIteration:
                 self.status = "rti_qp_failed"
                 return None
             z, E = out[:nz], out[nz:nz + ne]
-            if out[-2] <= self.step_tol:
+            if out[-3] <= self.step_tol:
                 self.status = "Solve_Succeeded"
                 break
         return self.to_w(z, E)

@@ -143,6 +143,8 @@ class CecSolvers:
     @property
     def compiled(self) -> bool:
         """Whether the primary solver runs on compiled NLP functions."""
+        if self.rti is not None:
+            return self.rti.compiled
         plugin = {"ipopt": "ipopt", "fatrop": "fatrop"}.get(self.solver_name, "sqpmethod")
         return self.libraries.get(plugin) is not None
 
@@ -344,6 +346,15 @@ class SolvePolicy:
         lam_g = np.concatenate([_shift(dyn).ravel(), _shift(cons).ravel()])
         return w, lam_x, lam_g
 
+    def shifted_controls(self) -> np.ndarray:
+        """The last solution's controls, slacks and band moved one step on (the final
+        ones repeated), its errors left as they were: the start of a solver that rolls the
+        errors out from the controls itself (``rti``)."""
+        pb, w = self.problem, self.w
+        i = pb.nu + pb.ne
+        return np.concatenate([w[2:pb.nu], w[pb.nu - 2:pb.nu], w[pb.nu:i],
+                               _shift(w[i:i + pb.ns]), _shift(pb.band(w))])
+
     def attempt(self, w0, lam_x0, lam_g0, *, p, rescue: bool = False,
                 cold: bool = False) -> Result | None:
         """One solver call with its status checked: (w, lam_x, lam_g), or None when it
@@ -376,12 +387,19 @@ class SolvePolicy:
         options = self.options
         warm = self.w is not None and options.warm_start
         if warm:
-            start = self.shifted(ref, e0[2], u_prev)
-            result = self.attempt(*start, p=p)
+            start = None
+            if self.solvers.rti is not None:  # it reads the controls and slacks only
+                result = self.attempt(self.shifted_controls(), None, None, p=p)
+            else:
+                start = self.shifted(ref, e0[2], u_prev)
+                result = self.attempt(*start, p=p)
             if result is None and self.solvers.stagewise is not None:
                 # FATROP: the same start again with its default barrier parameter (the
-                # small one suits a start near the solution only).
+                # small one suits a start near the solution only), or after a failed
+                # real-time iteration FATROP's full solve from it.
                 self.retries += 1
+                if start is None:
+                    start = self.shifted(ref, e0[2], u_prev)
                 result = self.attempt(*start, p=p, cold=True)
             if result is None:
                 # The warm start led the solver astray (seen when noise moves the robot

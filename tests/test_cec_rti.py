@@ -1,0 +1,164 @@
+"""CEC's real-time iteration (tracking/controllers/cec/rti.py, ``cec.solver=rti``): the
+condensed NLP is CecProblem's (its rollout satisfies the dynamics, its constraints are the
+same rows), iterated it reaches FATROP's plans on recorded states, the compiled iteration
+(DAQP's C linked in) gives the interpreted one's iterates, a failed iteration is retried by
+FATROP's full solve, and closed loop it tracks as FATROP does on both plants."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compiled
+from tracking.controllers.cec.controller import CecController
+from tracking.controllers.cec.rti import RealTimeIteration
+from tracking.core.errors import OptionError
+from tracking.experiments.run import run
+from tracking.plants import make_simulator, plant_scenario
+from tracking.plants.actuated import ActuatedUnicycle
+from tracking.problem.scenario import load_scenario
+
+MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
+                         tau_max=0.645, k_v=0.0925, g_v=0.995, g_w=0.997, g_wv=0.0216)
+
+
+def _warm_calls(record, options: CecOptions, steps: int = 20):
+    """Solver inputs of a noisy closed loop (CEC planning with the identified model through
+    FATROP): (w0, p) of each warm call."""
+    scenario = load_scenario("lissajous")
+    ctrl = CecController(dataclasses.replace(options, solver="fatrop"))
+    calls = record(ctrl, scenario, MODEL, steps, 1)
+    return scenario, [c[:2] for c in calls if not c[4]][1:]
+
+
+def test_the_condensed_nlp_is_the_problems_own(record_solver_inputs):
+    """At any controls the iteration's rollout satisfies CecProblem's dynamics rows, and a
+    converged iterate's constraints are CecProblem's rows at that point."""
+    options = CecOptions(horizon=5, rti_iterations=1)
+    scenario, calls = _warm_calls(record_solver_inputs, options, steps=8)
+    pb = CecProblem(scenario, options, MODEL)
+    rti = RealTimeIteration(pb, max_qps=1)
+    for w0, p in calls:
+        w = rti.solve(w0, p)
+        assert w is not None
+        g = pb.constraints(w, p)
+        np.testing.assert_allclose(g[:pb.n_dyn], 0.0, atol=1e-12)
+        assert np.all(w >= pb.lbx - 1e-12) and np.all(w <= pb.ubx + 1e-12)
+
+
+def test_iterated_it_reaches_fatrops_plans_on_recorded_states(record_solver_inputs):
+    options = CecOptions(horizon=6)
+    scenario, calls = _warm_calls(record_solver_inputs, options)
+    fat = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="fatrop"),
+                                MODEL))
+    pb = fat.problem
+    rti = RealTimeIteration(pb, max_qps=100, step_tol=1e-6)
+    gaps, converged = [], 0
+    for w0, p in calls:
+        w = rti.solve(w0, p)
+        assert w is not None
+        converged += rti.status == "Solve_Succeeded"
+        w_ref, g_ref, _, _ = fat.call(w0, p, np.zeros(pb.nw), np.zeros(pb.ng))
+        assert fat.stats()["return_status"] == "Solve_Succeeded"
+        # the iterate is feasible for the NLP (its own slacks cover any violation)
+        assert pb.violation(w, pb.constraints(w, p)) <= 1e-6
+        f, f_ref = pb.objective(w, p), pb.objective(w_ref, p)
+        gaps.append((f - f_ref) / (abs(f_ref) + 1.0))
+    assert len(gaps) >= 15
+    # Full steps, no line search: on a state far from the reference (cost 344) the
+    # iterates keep moving by 0.1-0.4 around FATROP's plan, at its cost (measured); the
+    # others converge (linearly, Gauss-Newton).
+    assert converged >= 0.9 * len(calls)
+    # the same local optimum: within 0.1 % of |f| + 1 either way (FATROP, an interior
+    # point method, ends with slacks ~1e-8 below their bound of 0: -5e-4 of cost)
+    assert max(gaps) <= 1e-3 and min(gaps) >= -1e-3
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv(compiled.COMPILER_ENV, raising=False)
+    monkeypatch.delenv(compiled.SWITCH_ENV, raising=False)
+    if compiled.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    return tmp_path
+
+
+def test_compiled_and_interpreted_iterations_agree(cache, record_solver_inputs, monkeypatch):
+    options = CecOptions(horizon=3)
+    scenario, calls = _warm_calls(record_solver_inputs, options, steps=10)
+    pb = CecProblem(scenario, options, MODEL)
+    fast = RealTimeIteration(pb, max_qps=3)
+    assert fast.compiled and list(cache.glob("tracking/cec/cec_rti_step_*.so"))
+    monkeypatch.setenv(compiled.SWITCH_ENV, "off")
+    slow = RealTimeIteration(pb, max_qps=3)
+    assert not slow.compiled
+    for w0, p in calls:
+        w_fast, w_slow = fast.solve(w0, p), slow.solve(w0, p)
+        assert fast.qps == slow.qps and fast.status == slow.status
+        np.testing.assert_allclose(w_fast, w_slow, rtol=1e-9, atol=1e-9)
+
+
+def test_a_failed_iteration_is_retried_by_fatrops_full_solve(record_solver_inputs):
+    """A start the QP cannot use (not finite) fails the iteration; the step is then
+    FATROP's from the shifted solution, counted as a retry."""
+    options = CecOptions(horizon=4, solver="rti")
+    scenario = load_scenario("lissajous")
+    ctrl = CecController(options)
+    record_solver_inputs(ctrl, scenario, MODEL, 3, 0)
+    solving = ctrl.solving
+    assert solving.solvers.rti is not None and solving.w is not None
+    w0 = solving.shifted_controls()
+    w0[0] = np.nan
+    assert solving.attempt(w0, None, None, p=solving.problem.parameters(
+        np.zeros(3), ctrl.window(3), np.zeros(2))) is None
+    assert solving.statuses.get("rti_qp_failed") == 1
+    # in a step: the RTI's start poisoned (a failure injected), FATROP's full solve from
+    # the shifted solution takes the step
+    start = solving.shifted_controls
+
+    def poisoned():
+        w = start()
+        w[0] = np.nan
+        return w
+
+    solving.shifted_controls = poisoned
+    retries = solving.retries
+    state = np.array(scenario.reference.sample(np.array([3]))[0])
+    u = ctrl.act(3, state)
+    assert np.all(np.isfinite(u)) and ctrl.solver_failures == 0
+    assert solving.retries == retries + 1
+    assert solving.statuses["rti_qp_failed"] == 2
+
+
+@pytest.mark.parametrize("sim", ["kinematic", "mujoco"])
+def test_closed_loop_it_tracks_as_fatrop_does(sim):
+    """Noise off, the default scenario's first 30 s: the one-QP iteration's tracking error
+    within 3 % of FATROP's full solve, no collision, no failed step."""
+    scenario = plant_scenario(sim, load_scenario("lissajous",
+                                                 overrides={"time.duration": 30.0}))
+    errors = {}
+    for solver in ("fatrop", "rti"):
+        simulator = make_simulator(sim, scenario, noise=False)
+        ctrl = CecController(CecOptions(solver=solver))
+        result = run(scenario, simulator, ctrl, seed=0)
+        simulator.close()
+        m = result.metrics
+        assert m["collisions"] == 0 and m["solver_failures"] == 0
+        errors[solver] = m["tracking_error"]
+        if solver == "rti":
+            info = ctrl.info()
+            assert info["solver"] == "rti" and info["retries"] == 0
+            assert info["statuses"].get("Maximum_Iterations_Exceeded", 0) > 0
+    assert errors["rti"] <= 1.03 * errors["fatrop"]
+
+
+def test_rti_options_are_checked():
+    with pytest.raises(OptionError, match="rti_iterations"):
+        CecOptions(solver="rti", rti_iterations=0)
+    with pytest.raises(OptionError, match="exact"):
+        CecOptions(solver="rti", hessian="exact")
+    with pytest.raises(OptionError, match="gpi"):
+        CecOptions(solver="rti", cost_to_go="gpi")
