@@ -50,6 +50,7 @@ class CecOptions:
     # solver=rti: Gauss-Newton QPs a step at most (controllers/cec/rti.py); fewer when a
     # step moves no control more than 1e-3.
     rti_iterations: int = 1
+    rti_line_search: bool = False  # ... each step the first of 1, 1/2, 1/4 lowering the merit
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T

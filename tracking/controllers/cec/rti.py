@@ -45,8 +45,10 @@ class RealTimeIteration:
     """Gauss-Newton SQP on the condensed NLP of ``pb`` (see the module docstring);
     :meth:`solve` maps a canonical ``w`` (:class:`CecProblem`'s order) to the next."""
 
-    def __init__(self, pb: CecProblem, max_qps: int = MAX_QPS, step_tol: float = STEP_TOL):
+    def __init__(self, pb: CecProblem, max_qps: int = MAX_QPS, step_tol: float = STEP_TOL,
+                 line_search: bool = False):
         self.problem, self.max_qps, self.step_tol = pb, max_qps, step_tol
+        self.line_search = line_search
         T, S = pb.T, pb.ns
         self.has_band = hb = S > 0 and pb.options.chance_penalty < pb.options.slack_penalty
         sym = pb.symbols
@@ -110,6 +112,17 @@ class RealTimeIteration:
         lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
                                                      ca.densify(c), ca.densify(A)])
         roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vec(E)])
+        # The exact L1 merit: the cost with each stage's least slack that satisfies its rows
+        # (the band taken as slack).
+        zero = ca.DM.zeros(S)
+        c0 = ca.substitute(c, ca.vertcat(s, *([band] if hb else [])),
+                           ca.DM.zeros(S * (1 + hb)))
+        least = (ca.fmax(0.0, -ca.mmin(c0[i * pb.n_per_stage:(i + 1) * pb.n_per_stage]))
+                 for i in range(S))
+        errs_cost = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
+        track = pb._cost(pb.scenario, errs_cost, U, zero, zero)
+        merit = track + pb.options.slack_penalty * sum(least, ca.SX(0.0))
+        self._merit_fn = ca.Function("cec_rti_merit", [z, pb.p], [merit])
         # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
         n_u, n_s = 2 * T, S
         self.lbz = np.concatenate([pb.lbx[:n_u], np.zeros(n_s), np.zeros(n_s if hb else 0)])
@@ -124,6 +137,8 @@ class RealTimeIteration:
             fold = [pb._numbers], [ca.DM(pb.number_values)]
             lin = ca.Function(lin.name(), [z, pb.p], ca.substitute(list(lin(z, pb.p)), *fold))
             roll = ca.Function(roll.name(), [z, pb.p], ca.substitute([roll(z, pb.p)], *fold))
+            self._merit_fn = ca.Function("cec_rti_merit", [z, pb.p], ca.substitute(
+                [self._merit_fn(z, pb.p)], *fold))
             self._interpreted = self._iteration(lin, roll, pb.np)
         self.qps = 0  # QPs of the last solve
         self.status = "unsolved"
@@ -142,6 +157,13 @@ class RealTimeIteration:
         step = qp(h=H, g=g, a=A, lba=-c, uba=ca.DM.inf(nc), lbx=lbz - z, ubx=ubz - z)["x"]
         violation = ca.mmax(ca.vertcat(-(c + A @ step), lbz - z - step, z + step - ubz, 0))
         znew = ca.fmin(ca.fmax(z + step, lbz), ubz)
+        if self.line_search:  # the first of α = 1, 1/2, 1/4 that lowers the merit
+            merit = self._merit_fn
+            m0 = merit(z, p)
+            half = ca.fmin(ca.fmax(z + 0.5 * step, lbz), ubz)
+            quarter = ca.fmin(ca.fmax(z + 0.25 * step, lbz), ubz)
+            znew = ca.if_else(merit(znew, p) <= m0, znew,
+                              ca.if_else(merit(half, p) <= m0, half, quarter))
         n_u = 2 * self.problem.T
         # A sum that any NaN of the QP's data or solution makes NaN (max and clipping skip
         # them).
