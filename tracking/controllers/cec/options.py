@@ -51,6 +51,9 @@ class CecOptions:
     # step moves no control more than 1e-3.
     rti_iterations: int = 1
     rti_line_search: bool = False  # ... each step the first of 1, 1/2, 1/4 lowering the merit
+    # ... and where its last QP still moved a control more than this, FATROP's full solve
+    # from its iterate (0: never).
+    rti_fallback: float = 0.0
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
@@ -151,6 +154,9 @@ class CecOptions:
             raise OptionError("max_obstacles", f"must be >= 1, got {self.max_obstacles}")
         if not 1 <= self.rti_iterations <= 50:
             raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
+        if not (np.isfinite(self.rti_fallback) and self.rti_fallback >= 0):
+            raise OptionError("rti_fallback", f"must be a finite number >= 0, "
+                              f"got {self.rti_fallback}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
         if not -1 <= self.path_points <= 8:

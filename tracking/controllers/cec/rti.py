@@ -141,6 +141,7 @@ class RealTimeIteration:
                 [self._merit_fn(z, pb.p)], *fold))
             self._interpreted = self._iteration(lin, roll, pb.np)
         self.qps = 0  # QPs of the last solve
+        self.moved = 0.0  # the largest control change of its last QP
         self.status = "unsolved"
 
     def _iteration(self, lin: ca.Function, roll: ca.Function, n_p: int) -> ca.Function:
@@ -212,7 +213,8 @@ class RealTimeIteration:
                 self.status = "rti_qp_failed"
                 return None
             z, E = out[:nz], out[nz:nz + ne]
-            if out[-3] <= self.step_tol:
+            self.moved = float(out[-3])
+            if self.moved <= self.step_tol:
                 self.status = "Solve_Succeeded"
                 break
         return self.to_w(z, E)

@@ -296,6 +296,7 @@ class SolvePolicy:
         self.retries = 0
         self.rescues = 0
         self.fallback_stops = 0
+        self.rti_fallbacks = 0  # real-time iterations finished by FATROP's full solve
 
     def zeros(self) -> tuple[np.ndarray, np.ndarray]:
         """Multipliers of a cold start."""
@@ -391,6 +392,12 @@ class SolvePolicy:
             start = None
             if self.solvers.rti is not None:  # it reads the controls and slacks only
                 result = self.attempt(self.shifted_controls(), None, None, p=p)
+                rti = self.solvers.rti
+                if (result is not None and 0 < options.rti_fallback < rti.moved):
+                    # not converged where it matters: FATROP's full solve from its iterate
+                    self.rti_fallbacks += 1
+                    full = self.attempt(result[0], *self.zeros(), p=p, cold=True)
+                    result = full if full is not None else result
             else:
                 start = self.shifted(ref, e0[2], u_prev)
                 result = self.attempt(*start, p=p)
@@ -443,7 +450,7 @@ class SolvePolicy:
                                "max": int(its.max())},
                 "statuses": dict(self.statuses), "inexact_solves": self.inexact_solves,
                 "retries": self.retries, "rescues": self.rescues,
-                "fallback_stops": self.fallback_stops}
+                "fallback_stops": self.fallback_stops, "rti_fallbacks": self.rti_fallbacks}
 
 
 def _shift(a: np.ndarray) -> np.ndarray:
