@@ -32,23 +32,26 @@ VARIANTS = {
 
 
 def _label(v: dict) -> str:
-    return f"{v['solver']}, codegen={v['codegen']}"
+    extra = "".join(f", {k}={x}" for k, x in v.items() if k not in ("solver", "codegen"))
+    return f"{v['solver']}, codegen={v['codegen']}{extra}"
 
 
-def measure(plant: str, seeds: int) -> dict:
+def measure(plant: str, seeds: int, variants: dict | None = None) -> dict:
+    """Each variant of ``variants`` (VARIANTS by default) on ``plant``, interleaved."""
+    variants = VARIANTS if variants is None else variants
     sc = plant_scenario(plant, load_scenario("lissajous"))
     sim = make_simulator(plant, sc, noise=False)
     model = sim.prediction_model()
     sim.close()
-    for v in VARIANTS[plant]:
+    for v in variants[plant]:
         t = time.perf_counter()
         solvers = build_solvers(sc, CecOptions(**v), model)
         _ = solvers.rescue_solver
         print(f"{plant} {_label(v)}: build {time.perf_counter() - t:.1f} s, compiled "
               f"{solvers.compiled}", flush=True)
-    res: dict = {_label(v): [] for v in VARIANTS[plant]}
+    res: dict = {_label(v): [] for v in variants[plant]}
     for noise, seed in [(False, 0)] + [(True, k) for k in range(seeds)]:
-        for v in VARIANTS[plant]:
+        for v in variants[plant]:
             sim = make_simulator(plant, sc, noise=noise)
             r = run(sc, sim, make_controller("cec", v), seed=seed)
             sim.close()

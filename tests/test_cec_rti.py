@@ -48,13 +48,15 @@ def test_the_condensed_nlp_is_the_problems_own(record_solver_inputs):
         assert np.all(w >= pb.lbx - 1e-12) and np.all(w <= pb.ubx + 1e-12)
 
 
-def test_iterated_it_reaches_fatrops_plans_on_recorded_states(record_solver_inputs):
+@pytest.mark.parametrize("line_search", [False, True])
+def test_iterated_it_reaches_fatrops_plans_on_recorded_states(record_solver_inputs,
+                                                              line_search):
     options = CecOptions(horizon=6)
     scenario, calls = _warm_calls(record_solver_inputs, options)
     fat = CecSolvers(CecProblem(scenario, dataclasses.replace(options, solver="fatrop"),
                                 MODEL))
     pb = fat.problem
-    rti = RealTimeIteration(pb, max_qps=100, step_tol=1e-6)
+    rti = RealTimeIteration(pb, max_qps=100, step_tol=1e-6, line_search=line_search)
     gaps, converged = [], 0
     for w0, p in calls:
         w = rti.solve(w0, p)
@@ -66,14 +68,16 @@ def test_iterated_it_reaches_fatrops_plans_on_recorded_states(record_solver_inpu
         assert pb.violation(w, pb.constraints(w, p)) <= 1e-6
         f, f_ref = pb.objective(w, p), pb.objective(w_ref, p)
         gaps.append((f - f_ref) / (abs(f_ref) + 1.0))
+        if line_search:
+            np.testing.assert_allclose(w[:pb.nu], w_ref[:pb.nu], atol=2e-3)
     assert len(gaps) >= 15
-    # Full steps, no line search: on a state far from the reference (cost 344) the
-    # iterates keep moving by 0.1-0.4 around FATROP's plan, at its cost (measured); the
-    # others converge (linearly, Gauss-Newton).
-    assert converged >= 0.9 * len(calls)
     # the same local optimum: within 0.1 % of |f| + 1 either way (FATROP, an interior
     # point method, ends with slacks ~1e-8 below their bound of 0: -5e-4 of cost)
     assert max(gaps) <= 1e-3 and min(gaps) >= -1e-3
+    # Full steps: on a state far from the reference (cost 344) the iterates keep moving by
+    # 0.1-0.4 around FATROP's plan, at its cost (measured); the others converge (linearly,
+    # Gauss-Newton). The merit's step choice converges on every state, to FATROP's plan.
+    assert converged >= (1.0 if line_search else 0.9) * len(calls)
 
 
 @pytest.fixture

@@ -47,12 +47,16 @@ class CecOptions:
     hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
     dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
     max_iter: int = 30  # solver iterations per step
-    # solver=rti: Gauss-Newton QPs a step at most (controllers/cec/rti.py); fewer when a
-    # step moves no control more than 1e-3.
-    rti_iterations: int = 1
-    rti_line_search: bool = False  # ... each step the first of 1, 1/2, 1/4 lowering the merit
+    # solver=rti (controllers/cec/rti.py): Gauss-Newton QPs a step at most (fewer when one
+    # moves no control more than 1e-3), each step chosen by the merit (line search) or
+    # taken whole. MuJoCo regression set, seeds 0-4, against FATROP's 46.8 (1 run of 150
+    # touching): 3 with the merit 48.6 (none touching), 2 with it 48.9 (3), 3 whole steps
+    # 49.7 (1), 1 whole step 55.0 (2), measured.
+    rti_iterations: int = 3
+    rti_line_search: bool = True
     # ... and where its last QP still moved a control more than this, FATROP's full solve
-    # from its iterate (0: never).
+    # from its iterate (0: never; 0.05 on the six scenarios where RTI lost most: 49.2
+    # against 50.8 without, FATROP 46.2, for a median step 1.4x).
     rti_fallback: float = 0.0
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
@@ -117,18 +121,6 @@ class CecOptions:
                               f"got {self.chance_penalty}")
         if not np.isfinite(self.slack_penalty) or self.slack_penalty <= 0:
             raise OptionError("slack_penalty", f"must be > 0, got {self.slack_penalty}")
-        if self.hessian not in HESSIANS:
-            raise OptionError("hessian", f"must be one of {', '.join(HESSIANS)}, "
-                              f"got {self.hessian!r}")
-        if self.solver == "fatrop" and self.hessian == "gauss-newton":
-            raise OptionError("hessian", "gauss-newton is not available with solver=fatrop "
-                              "(it takes the Lagrangian's Hessian)")
-        if self.solver == "rti" and self.hessian == "exact":
-            raise OptionError("hessian", "solver=rti takes the Gauss-Newton Hessian "
-                              "(auto or gauss-newton), not exact")
-        if self.solver == "rti" and self.cost_to_go == "gpi":
-            raise OptionError("solver", "rti is not available with cost_to_go=gpi (its "
-                              "terminal value's curvature is not kept convex)")
         if not np.isfinite(self.dual_tol):
             raise OptionError("dual_tol", f"must be a finite number, got {self.dual_tol}")
         if self.solver not in SOLVERS:
@@ -152,11 +144,6 @@ class CecOptions:
                               f"got {self.guidance_angle}")
         if self.max_obstacles < 1:
             raise OptionError("max_obstacles", f"must be >= 1, got {self.max_obstacles}")
-        if not 1 <= self.rti_iterations <= 50:
-            raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
-        if not (np.isfinite(self.rti_fallback) and self.rti_fallback >= 0):
-            raise OptionError("rti_fallback", f"must be a finite number >= 0, "
-                              f"got {self.rti_fallback}")
         if self.max_iter < 1:
             raise OptionError("max_iter", f"must be >= 1, got {self.max_iter}")
         if not -1 <= self.path_points <= 8:
@@ -175,6 +162,28 @@ class CecOptions:
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
                 raise OptionError(key, f"must be > 0, got {value}")
+        self._check_rti()
+
+    def _check_rti(self) -> None:
+        """The Hessian, the real-time iteration's settings, and what each solver cannot
+        be combined with."""
+        if self.hessian not in HESSIANS:
+            raise OptionError("hessian", f"must be one of {', '.join(HESSIANS)}, "
+                              f"got {self.hessian!r}")
+        if self.solver == "fatrop" and self.hessian == "gauss-newton":
+            raise OptionError("hessian", "gauss-newton is not available with solver=fatrop "
+                              "(it takes the Lagrangian's Hessian)")
+        if self.solver == "rti" and self.hessian == "exact":
+            raise OptionError("hessian", "solver=rti takes the Gauss-Newton Hessian "
+                              "(auto or gauss-newton), not exact")
+        if self.solver == "rti" and self.cost_to_go == "gpi":
+            raise OptionError("solver", "rti is not available with cost_to_go=gpi (its "
+                              "terminal value's curvature is not kept convex)")
+        if not 1 <= self.rti_iterations <= 50:
+            raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
+        if not (np.isfinite(self.rti_fallback) and self.rti_fallback >= 0):
+            raise OptionError("rti_fallback", f"must be a finite number >= 0, "
+                              f"got {self.rti_fallback}")
 
     def for_plant(self, model: Any = None, filtered: bool = False) -> CecOptions:
         """These options with ``margin = -1`` resolved for the plant whose prediction

@@ -16,14 +16,23 @@ zero where it turns negative, so H is positive semidefinite), no curvature of th
 dynamics or the obstacle distances (a linearized distance ‖p − c‖ ≥ r is the tangent
 half-plane, which lies inside the free set), and ``SLACK_CURVATURE`` on the slacks, whose
 cost is linear, so that the QP is strictly convex. DAQP (a dual active-set solver,
-bundled in CasADi's wheel) solves it. The full step is taken (no line search, as an RTI
-does); the iterations stop when the step is below ``step_tol`` or after ``max_qps``.
+bundled in CasADi's wheel) solves it. The step is taken whole (``line_search`` off, as a
+real-time iteration does), or (on) the first of α = 1, ½, ¼ of it whose exact L1 merit
+(the cost with each stage's least slack that satisfies its rows) is no higher than the
+iterate's: full steps oscillated by 0.1–0.4 around FATROP's plan on a state far from the
+reference, and the merit's choice reaches it (measured). The iterations stop when a step
+moves no control more than ``step_tol`` or after ``max_qps``.
 
-One function computes H, the gradient, c and ∇c (and the rollout) for a given (z, p): it is
-compiled to C and cached on disk like CEC's other libraries (:func:`compiled_call`), or
-interpreted where no compiler is found. The solve policy (:mod:`.solve`) starts it from
-the previous solution shifted by one step, and when it fails (a QP that DAQP cannot
-solve, a non-finite iterate) retries the step with FATROP's full solve, then IPOPT.
+One iteration (linearization, QP, step and its choice, the new rollout) is one CasADi
+function of (z, p), written as C with DAQP's own C linked from CasADi's wheel, compiled
+and cached on disk like CEC's other libraries (:func:`compiled_call`: a call costs a few
+µs, where a CasADi call from Python costs ~0.1 ms and its dense matrices' conversion
+0.5 ms), or interpreted where no compiler is found. The derivatives go by the chain rule:
+each step's Jacobians (7 directions), their products for J, then the cost's and the rows'
+derivatives in the errors (no model in them) carried by J. The solve policy
+(:mod:`.solve`) starts it from the previous solution's controls and slacks shifted by one
+step, and when it fails (a QP that DAQP cannot solve, a non-finite number) retries the
+step with FATROP's full solve from the shifted solution, then as FATROP's steps are.
 """
 
 from __future__ import annotations
@@ -51,25 +60,50 @@ class RealTimeIteration:
         self.line_search = line_search
         T, S = pb.T, pb.ns
         self.has_band = hb = S > 0 and pb.options.chance_penalty < pb.options.slack_penalty
-        sym = pb.symbols
-        e0, ref, u_prev, offsets, dt = (sym[k] for k in ("e0", "ref", "u_prev", "offsets",
-                                                         "dt"))
-        U = ca.SX.sym("u", 2, T)
-        s = ca.SX.sym("s", S)
+        U, s = ca.SX.sym("u", 2, T), ca.SX.sym("s", S)
         band = ca.SX.sym("b", S) if hb else ca.DM.zeros(S)
         z = ca.vertcat(ca.vec(U), s, *([band] if hb else []))
-        self.nz = nz = z.shape[0]
-        # The rollout (errors e_1..e_T) and its sensitivity J = ∂e/∂u, by the chain rule
-        # through each step's Jacobians (a few directions a step, where differentiating
-        # the whole rollout sweeps it once per control).
+        self.nz = z.shape[0]
+        errs, J = self._rollout(U)
+        H, grad, c, A = self._derivatives(U, s, band, z, errs, J)
+        self.nc = c.shape[0]
+        E = ca.horzcat(*errs[1:])
+        lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
+                                                     ca.densify(c), ca.densify(A)])
+        roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vec(E)])
+        merit = ca.Function("cec_rti_merit", [z, pb.p], [self._merit(U, s, band, E, c)])
+        # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
+        self.lbz = np.concatenate([pb.lbx[:2 * T], np.zeros(S * (1 + hb))])
+        self.ubz = np.concatenate([pb.ubx[:2 * T], np.full(S, np.inf),
+                                   pb.band_max if hb else np.zeros(0)])
+        # Compiled with DAQP's C (CasADi's wheel ships it); else interpreted, with the
+        # scenario's numbers folded into the NLP's functions.
+        self._call = compiled_call(self._iteration(lin, roll, merit), "cec",
+                                   casadi_solver_flags("daqp"))
+        self.compiled = self._call is not None
+        if not self.compiled:
+            fold = [pb._numbers], [ca.DM(pb.number_values)]
+            lin, roll, merit = (ca.Function(f.name(), [z, pb.p], ca.substitute(
+                list(f.call([z, pb.p])), *fold)) for f in (lin, roll, merit))
+            self._interpreted = self._iteration(lin, roll, merit)
+        self.qps = 0  # QPs of the last solve
+        self.moved = 0.0  # the largest control change of its last QP
+        self.status = "unsolved"
+
+    def _rollout(self, U: ca.SX) -> tuple[list, ca.SX]:
+        """The errors e_0..e_T rolled out from the controls ``U``, and their sensitivity
+        J = ∂(e_1..e_T)/∂u (3T, 2T), by the chain rule through each step's Jacobians (a
+        few directions a step, where differentiating the whole rollout sweeps it once per
+        control)."""
+        pb, T = self.problem, self.problem.T
+        sym = pb.symbols
+        e0, ref, u_prev, dt = sym["e0"], sym["ref"], sym["u_prev"], sym["dt"]
         xs, us, ups = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("u_prev", 2)
         nxt = pb.model.step(xs, us, ups, dt)
         step = ca.Function("step", [xs, us, ups, dt], [
             nxt, ca.jacobian(nxt, xs), ca.jacobian(nxt, us), ca.jacobian(nxt, ups)])
-        errs, prev = [e0], u_prev
-        n_path = pb.path_points
-        rows = []  # ∂e_{t+1}/∂u, (3, 2T) each
-        Jt = ca.SX.zeros(3, 2 * T)
+        errs, prev, rows = [e0], u_prev, []
+        Jt = ca.SX.zeros(3, 2 * T)  # ∂e_t/∂u
         for t in range(T):
             nxt, At, Bt, Ct = step(errs[t] + ref[:, t], U[:, t], prev, dt)
             errs.append(nxt - ref[:, t + 1])
@@ -79,72 +113,56 @@ class RealTimeIteration:
                 Jt[:, 2 * t - 2:2 * t] += Ct
             rows.append(Jt)
             prev = U[:, t]
-        E = ca.horzcat(*errs[1:])
-        # The cost and the constraints as functions of free errors ``Ev`` (whose chord
-        # points follow from them): their derivatives need no model, and the rollout's
-        # sensitivity J = ∂e/∂u, computed once, carries them to u (the chain rule).
+        return errs, ca.vertcat(*rows)
+
+    def _derivatives(self, U, s, band, z, errs: list, J: ca.SX) -> tuple:
+        """The QP's data at z: the Gauss-Newton Hessian, the cost's gradient, the position
+        rows and their Jacobian. The cost and the rows are built as functions of free
+        errors (whose chord points follow from them), so their derivatives hold no model;
+        J carries them to the controls."""
+        pb, T = self.problem, self.problem.T
+        sym = pb.symbols
+        e0, ref, offsets = sym["e0"], sym["ref"], sym["offsets"]
+        n_path = pb.path_points
         Ev = ca.SX.sym("ev", 3, T)
         free = [e0] + [Ev[:, t] for t in range(T)]
-        free_inside = [[free[t] + ref[:, t] + (i / (n_path + 1)) *
-                        (free[t + 1] + ref[:, t + 1] - free[t] - ref[:, t])
-                        for i in range(1, n_path + 1)] for t in range(T)]
+        inside = [[free[t] + ref[:, t] + (i / (n_path + 1)) *
+                   (free[t + 1] + ref[:, t + 1] - free[t] - ref[:, t])
+                   for i in range(1, n_path + 1)] for t in range(T)]
         cost_errs = [e0] + [ca.vertcat(Ev[:2, t] + offsets[:, t], Ev[2, t]) for t in range(T)]
-        f_free = pb._cost(pb.scenario, cost_errs, U, s, band)
-        c_free = ca.vertcat(*pb._positions(pb.scenario, free, ref, free_inside, s + band))
+        f = pb._cost(pb.scenario, cost_errs, U, s, band)
+        c = ca.vertcat(*pb._positions(pb.scenario, free, ref, inside, s + band))
         ev = ca.vec(Ev)
-        H_ee = ca.hessian(f_free, ev)[0]
+        H_ee = ca.hessian(f, ev)[0]
         for i in range(2, 3 * T, 3):  # the heading term's curvature, clipped at zero
             H_ee[i, i] = ca.fmax(H_ee[i, i], 0.0)
-        H_uu = ca.hessian(f_free, ca.vec(U))[0]
-        g_e, g_z = ca.gradient(f_free, ev), ca.gradient(f_free, z)
-        A_e, A_z = ca.jacobian(c_free, ev), ca.jacobian(c_free, z)
-        J = ca.vertcat(*rows)
-        n_extra = nz - 2 * T
-        J_z = ca.horzcat(J, ca.SX.zeros(3 * T, n_extra))
+        H_uu = ca.hessian(f, ca.vec(U))[0]
+        g_e, g_z = ca.gradient(f, ev), ca.gradient(f, z)
+        A_e, A_z = ca.jacobian(c, ev), ca.jacobian(c, z)
         H_ee, H_uu, g_e, g_z, A_e, A_z, c = ca.substitute(
-            [H_ee, H_uu, g_e, g_z, A_e, A_z, c_free], [ev], [ca.vec(E)])
-        roll_out = ca.vec(E)
+            [H_ee, H_uu, g_e, g_z, A_e, A_z, c], [ev], [ca.vertcat(*errs[1:])])
+        n_extra = self.nz - 2 * T
+        J_z = ca.horzcat(J, ca.SX.zeros(3 * T, n_extra))
         H = ca.blockcat([[H_uu + J.T @ H_ee @ J, ca.SX.zeros(2 * T, n_extra)],
                          [ca.SX.zeros(n_extra, 2 * T), SLACK_CURVATURE * ca.SX.eye(n_extra)]])
-        grad = g_z + J_z.T @ g_e
-        A = A_z + A_e @ J_z
-        self.nc = nc = c.shape[0]
-        lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
-                                                     ca.densify(c), ca.densify(A)])
-        roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vec(E)])
-        # The exact L1 merit: the cost with each stage's least slack that satisfies its rows
-        # (the band taken as slack).
-        zero = ca.DM.zeros(S)
-        c0 = ca.substitute(c, ca.vertcat(s, *([band] if hb else [])),
-                           ca.DM.zeros(S * (1 + hb)))
-        least = (ca.fmax(0.0, -ca.mmin(c0[i * pb.n_per_stage:(i + 1) * pb.n_per_stage]))
-                 for i in range(S))
-        errs_cost = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
-        track = pb._cost(pb.scenario, errs_cost, U, zero, zero)
-        merit = track + pb.options.slack_penalty * sum(least, ca.SX(0.0))
-        self._merit_fn = ca.Function("cec_rti_merit", [z, pb.p], [merit])
-        # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
-        n_u, n_s = 2 * T, S
-        self.lbz = np.concatenate([pb.lbx[:n_u], np.zeros(n_s), np.zeros(n_s if hb else 0)])
-        self.ubz = np.concatenate([pb.ubx[:n_u], np.full(n_s, np.inf),
-                                   pb.band_max if hb else np.zeros(0)])
-        iterate = self._iteration(lin, roll, pb.np)
-        # Compiled with DAQP's C (CasADi's wheel ships it); else interpreted, with the
-        # scenario's numbers folded into the NLP's functions.
-        self._call = compiled_call(iterate, "cec", casadi_solver_flags("daqp"))
-        self.compiled = self._call is not None
-        if not self.compiled:
-            fold = [pb._numbers], [ca.DM(pb.number_values)]
-            lin = ca.Function(lin.name(), [z, pb.p], ca.substitute(list(lin(z, pb.p)), *fold))
-            roll = ca.Function(roll.name(), [z, pb.p], ca.substitute([roll(z, pb.p)], *fold))
-            self._merit_fn = ca.Function("cec_rti_merit", [z, pb.p], ca.substitute(
-                [self._merit_fn(z, pb.p)], *fold))
-            self._interpreted = self._iteration(lin, roll, pb.np)
-        self.qps = 0  # QPs of the last solve
-        self.moved = 0.0  # the largest control change of its last QP
-        self.status = "unsolved"
+        return H, g_z + J_z.T @ g_e, c, A_z + A_e @ J_z
 
-    def _iteration(self, lin: ca.Function, roll: ca.Function, n_p: int) -> ca.Function:
+    def _merit(self, U, s, band, E: ca.SX, c: ca.SX) -> ca.SX:
+        """The exact L1 merit: the cost with each stage's least slack that satisfies its
+        rows ``c`` (the band taken as slack)."""
+        pb, T, S = self.problem, self.problem.T, self.problem.ns
+        e0, offsets = pb.symbols["e0"], pb.symbols["offsets"]
+        slacks = ca.vertcat(s, *([band] if self.has_band else []))
+        c0 = ca.substitute(c, slacks, ca.DM.zeros(slacks.shape[0]))
+        npr = pb.n_per_stage
+        least = [ca.fmax(0.0, -ca.mmin(c0[i * npr:(i + 1) * npr])) for i in range(S)]
+        errs = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
+        zero = ca.DM.zeros(S)
+        return (pb._cost(pb.scenario, errs, U, zero, zero)
+                + pb.options.slack_penalty * sum(least, ca.SX(0.0)))
+
+    def _iteration(self, lin: ca.Function, roll: ca.Function,
+                   merit: ca.Function) -> ca.Function:
         """One iteration as one function of (z, p): linearize, solve the QP, take the step;
         its output ``[z⁺, e(z⁺), ‖Δu‖∞, Σ, v]``, Σ a sum of all its numbers (NaN when any
         is), v the QP solution's largest violation of its own constraints and bounds."""
@@ -152,14 +170,13 @@ class RealTimeIteration:
         qp = ca.conic("cec_rti_qp", "daqp", {"h": ca.Sparsity.dense(nz, nz),
                                              "a": ca.Sparsity.dense(nc, nz)},
                       {"error_on_fail": False, "print_time": False})
-        z, p = ca.MX.sym("z", nz), ca.MX.sym("p", n_p)
+        z, p = ca.MX.sym("z", nz), ca.MX.sym("p", self.problem.np)
         H, g, c, A = lin(z, p)
         lbz, ubz = ca.DM(self.lbz), ca.DM(self.ubz)
         step = qp(h=H, g=g, a=A, lba=-c, uba=ca.DM.inf(nc), lbx=lbz - z, ubx=ubz - z)["x"]
         violation = ca.mmax(ca.vertcat(-(c + A @ step), lbz - z - step, z + step - ubz, 0))
         znew = ca.fmin(ca.fmax(z + step, lbz), ubz)
         if self.line_search:  # the first of α = 1, 1/2, 1/4 that lowers the merit
-            merit = self._merit_fn
             m0 = merit(z, p)
             half = ca.fmin(ca.fmax(z + 0.5 * step, lbz), ubz)
             quarter = ca.fmin(ca.fmax(z + 0.25 * step, lbz), ubz)

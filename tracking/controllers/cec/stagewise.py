@@ -19,7 +19,8 @@ constraints, built by the same methods on the same parameters ``p``) in that ord
 The copies are extra variables and rows, so a solution of one ordering is a solution of
 the other. :meth:`to_stages` and :meth:`from_stages` carry a primal-dual point across
 (index maps built once), so the solve policy's warm start, status checks and rescue
-(:mod:`.solve`) keep working in the canonical order.
+(:mod:`.solve`) keep working in the canonical order. FATROP's settings (its warm and cold
+starts, tolerance, iteration limits) are kept here too, with what chose them.
 """
 
 from __future__ import annotations
@@ -29,6 +30,29 @@ import numpy as np
 
 from tracking.controllers.cec.problem import CecProblem
 from tracking.problem.scenario import Scenario
+
+# FATROP at a warm start: the previous solution is near the new one, so a small barrier
+# parameter and bound push start there (2.0 against 2.6 ms a step on recorded MuJoCo
+# states, compiled). The barrier's start is the model's (FATROP_WARM_MU, else
+# FATROP_WARM's), measured noise on, seeds 0-4 unless said:
+# * the identified model 1e-3: at 1e-4 gen-11-006 tracked 82.9 against 71.6, with 55
+#   retried warm solves against 42 (the default scenario the same, 53.1);
+# * the Euler model 1e-4: the default scenario 44.8 against 46.1 (seeds 0-19; at 1e-3 two
+#   sharp turns a lap took another local optimum than IPOPT's, 1e-2 and 1e-5 as 1e-4),
+#   regression set 39.9 against 40.0 (136 retries against 159), held-out 33.7 both (87
+#   against 98), 8 % fewer iterations a solve.
+# A cold start keeps FATROP's defaults, with more iterations (FATROP_COLD_ITER: at 30,
+# 3-7 IPOPT rescues a run there, at 100 none). Its tolerance is FATROP's own
+# measure: at 1e-4 its plans cost 0.1-0.4 % more than IPOPT's at 1e-4 (the default tol),
+# at 1e-6 0.03 % less (measured on the same states).
+FATROP_WARM = {"mu_init": 1e-3, "bound_push": 1e-6}
+FATROP_WARM_MU = {"euler": 1e-4}  # by PlantModel.name
+FATROP_TOL = 1e-6
+FATROP_COLD_ITER = 100
+# FATROP's return flag after its iteration limit. A cold start's iterate there is usable
+# when feasible (within 0.5 % of IPOPT's cost on the states where it stopped, measured);
+# a warm start's is not (up to 5x the cost): it is retried cold.
+FATROP_MAX_ITER = "1"
 
 
 class StagewiseNlp:
@@ -191,4 +215,5 @@ class StagewiseNlp:
                 lam_g[self._g_back])
 
 
-__all__ = ["StagewiseNlp"]
+__all__ = ["FATROP_COLD_ITER", "FATROP_MAX_ITER", "FATROP_TOL", "FATROP_WARM", "FATROP_WARM_MU",
+           "StagewiseNlp"]
