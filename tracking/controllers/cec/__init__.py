@@ -23,29 +23,30 @@ pushes the robot inside the margin. The command applied over the last period, u_
 command when it intervened, not the one CEC proposed.
 
 Solvers (``solver``): ``auto`` (default) is ``fatrop`` on both plants (``ipopt`` with a
-Gauss-Newton Hessian): it tracked the held-out set better than ``sqp`` on the Euler step
-and as well as ``ipopt`` on MuJoCo's identified model, on whose QPs qrqp fails too often
-near obstacles. ``hessian``: exact
-(``auto``), or ``gauss-newton`` (the cost's own curvature: cheaper per iteration on the
-RK4 model, less robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp``
-active-set QP solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the
-same NLP in its stage order (:mod:`.stagewise`) solved by FATROP; ``ipopt`` — the
-report's solver on the same NLP. All start from the previous primal-dual solution
-shifted by one step. Every call checks the solver's status. An iterate that stopped
-early (iteration limit, tiny step) but satisfies every constraint to ``feasibility_tol``
-is used and counted as inexact; anything else fails, and the step is retried: from a
-cold start, then (``rescue``) with IPOPT from a cold start, which also makes the very
-first step. If all fail, the controller applies its previous plan shifted by one step
-(a stop when it has none), counts it in ``solver_failures``, and never returns a NaN or
-an out-of-range control.
+Gauss-Newton Hessian): it tracked the held-out set better than ``sqp`` on the Euler step and
+as well as ``ipopt`` on MuJoCo's identified model, on whose QPs qrqp fails too often near
+obstacles. ``hessian``: exact (``auto``), or ``gauss-newton`` (the cost's own curvature:
+cheaper per iteration on the RK4 model, less robust; not with FATROP). ``sqp`` — CasADi
+``sqpmethod`` with the ``qrqp`` active-set QP solver, exact Hessian convexified by
+eigenvalue clipping; ``fatrop`` — the same NLP in its stage order (:mod:`.stagewise`) solved
+by FATROP; ``ipopt`` — the report's solver on the same NLP; ``rti`` — a real-time iteration
+(:mod:`.rti`): a few Gauss-Newton QPs a step on the NLP with the errors rolled out from the
+controls, one compiled function per QP with DAQP inside, FATROP's full solve where a QP
+fails. All start from the previous solution shifted by one step. Every call checks the
+solver's status. An iterate that stopped early (iteration limit, tiny step) but satisfies
+every constraint to ``feasibility_tol`` is used and counted as inexact; anything else fails,
+and the step is retried: from a cold start, then (``rescue``) with IPOPT from a cold start,
+which also makes the very first step. If all fail, the controller applies its previous plan
+shifted by one step (a stop when it has none), counts it in ``solver_failures``, and never
+returns a NaN or an out-of-range control.
 
-The package, in the order a step uses it: :mod:`.options` (``CecOptions``),
-:mod:`.problem` (the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy:
-solver choice, warm start, retries, rescue, fallback), :mod:`.recovery` (the escape, the
-veto and the stop-and-turn) and :mod:`.controller` (``CecController``);
-:mod:`.guidance` (the geodesic cost-to-go, the default ``cost_to_go``) and
-:mod:`.cost_to_go` (GPI's value as the terminal cost, an option); :mod:`.stagewise` orders the NLP
-stage by stage for FATROP; :mod:`.compiled` writes the NLP's functions as C, compiles and
+The package, in the order a step uses it: :mod:`.options` (``CecOptions``), :mod:`.problem`
+(the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy: solver choice, warm
+start, retries, rescue, fallback), :mod:`.recovery` (the escape, the veto and the
+stop-and-turn) and :mod:`.controller` (``CecController``); :mod:`.guidance` (the geodesic
+cost-to-go, the default ``cost_to_go``) and :mod:`.cost_to_go` (GPI's value as the terminal
+cost, an option); :mod:`.stagewise` orders the NLP stage by stage for FATROP; :mod:`.rti` is
+the real-time iteration; :mod:`.compiled` writes the NLP's functions as C, compiles and
 caches them on disk (``codegen=auto``, the default, compiles FATROP's: ~30 s once per new
 problem shape on MuJoCo, ~2 s on the Euler step).
 """

@@ -48,11 +48,12 @@ class CecOptions:
     dual_tol: float = -1.0  # SQP's dual tolerance; <= 0: tol, or GN_DUAL_TOL with Gauss-Newton
     max_iter: int = 30  # solver iterations per step
     # solver=rti (controllers/cec/rti.py): Gauss-Newton QPs a step at most (fewer when one
-    # moves no control more than 1e-3), each step chosen by the merit (line search) or
+    # moves no control more than rti_tol), each step chosen by the merit (line search) or
     # taken whole. MuJoCo regression set, seeds 0-4, against FATROP's 46.8 (1 run of 150
     # touching): 3 with the merit 48.6 (none touching), 2 with it 48.9 (3), 3 whole steps
     # 49.7 (1), 1 whole step 55.0 (2), measured.
     rti_iterations: int = 3
+    rti_tol: float = 1e-3  # ... fewer when a QP moves no control more than this
     rti_line_search: bool = True
     # ... and where its last QP still moved a control more than this, FATROP's full solve
     # from its iterate (0: never; 0.05 on the six scenarios where RTI lost most: 49.2
@@ -181,6 +182,8 @@ class CecOptions:
                               "terminal value's curvature is not kept convex)")
         if not 1 <= self.rti_iterations <= 50:
             raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
+        if not (np.isfinite(self.rti_tol) and self.rti_tol > 0):
+            raise OptionError("rti_tol", f"must be a finite number > 0, got {self.rti_tol}")
         if not (np.isfinite(self.rti_fallback) and self.rti_fallback >= 0):
             raise OptionError("rti_fallback", f"must be a finite number >= 0, "
                               f"got {self.rti_fallback}")

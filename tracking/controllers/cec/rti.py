@@ -70,22 +70,25 @@ class RealTimeIteration:
         E = ca.horzcat(*errs[1:])
         lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
                                                      ca.densify(c), ca.densify(A)])
-        roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vec(E)])
-        merit = ca.Function("cec_rti_merit", [z, pb.p], [self._merit(U, s, band, E, c)])
+        # The rollout of z and its merit, one function (the new iterate's, and a shorter
+        # step's where the line search needs it).
+        roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vertcat(
+            ca.vec(E), self._merit(U, s, band, E, c))])
         # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
         self.lbz = np.concatenate([pb.lbx[:2 * T], np.zeros(S * (1 + hb))])
         self.ubz = np.concatenate([pb.ubx[:2 * T], np.full(S, np.inf),
                                    pb.band_max if hb else np.zeros(0)])
-        # Compiled with DAQP's C (CasADi's wheel ships it); else interpreted, with the
-        # scenario's numbers folded into the NLP's functions.
-        self._call = compiled_call(self._iteration(lin, roll, merit), "cec",
+        # Compiled, the iteration with DAQP's C (CasADi's wheel ships it); else
+        # interpreted, with the scenario's numbers folded into the NLP's functions.
+        self._call = compiled_call(self._iteration(lin, roll), "cec",
                                    casadi_solver_flags("daqp"))
-        self.compiled = self._call is not None
+        self._roll_call = compiled_call(roll, "cec") if self._call is not None else None
+        self.compiled = self._call is not None and self._roll_call is not None
         if not self.compiled:
             fold = [pb._numbers], [ca.DM(pb.number_values)]
-            lin, roll, merit = (ca.Function(f.name(), [z, pb.p], ca.substitute(
-                list(f.call([z, pb.p])), *fold)) for f in (lin, roll, merit))
-            self._interpreted = self._iteration(lin, roll, merit)
+            lin, roll = (ca.Function(f.name(), [z, pb.p], ca.substitute(
+                list(f.call([z, pb.p])), *fold)) for f in (lin, roll))
+            self._interpreted, self._roll = self._iteration(lin, roll), roll
         self.qps = 0  # QPs of the last solve
         self.moved = 0.0  # the largest control change of its last QP
         self.status = "unsolved"
@@ -161,11 +164,11 @@ class RealTimeIteration:
         return (pb._cost(pb.scenario, errs, U, zero, zero)
                 + pb.options.slack_penalty * sum(least, ca.SX(0.0)))
 
-    def _iteration(self, lin: ca.Function, roll: ca.Function,
-                   merit: ca.Function) -> ca.Function:
-        """One iteration as one function of (z, p): linearize, solve the QP, take the step;
-        its output ``[z⁺, e(z⁺), ‖Δu‖∞, Σ, v]``, Σ a sum of all its numbers (NaN when any
-        is), v the QP solution's largest violation of its own constraints and bounds."""
+    def _iteration(self, lin: ca.Function, roll: ca.Function) -> ca.Function:
+        """One iteration as one function of (z, p): linearize, solve the QP, take the whole
+        step; its output ``[z⁺, e(z⁺), merit(z⁺), ‖Δu‖∞, Σ, v]``, Σ a sum of all its
+        numbers (NaN when any is), v the QP solution's largest violation of its own
+        constraints and bounds."""
         nz, nc = self.nz, self.nc
         qp = ca.conic("cec_rti_qp", "daqp", {"h": ca.Sparsity.dense(nz, nz),
                                              "a": ca.Sparsity.dense(nc, nz)},
@@ -176,12 +179,6 @@ class RealTimeIteration:
         step = qp(h=H, g=g, a=A, lba=-c, uba=ca.DM.inf(nc), lbx=lbz - z, ubx=ubz - z)["x"]
         violation = ca.mmax(ca.vertcat(-(c + A @ step), lbz - z - step, z + step - ubz, 0))
         znew = ca.fmin(ca.fmax(z + step, lbz), ubz)
-        if self.line_search:  # the first of α = 1, 1/2, 1/4 that lowers the merit
-            m0 = merit(z, p)
-            half = ca.fmin(ca.fmax(z + 0.5 * step, lbz), ubz)
-            quarter = ca.fmin(ca.fmax(z + 0.25 * step, lbz), ubz)
-            znew = ca.if_else(merit(znew, p) <= m0, znew,
-                              ca.if_else(merit(half, p) <= m0, half, quarter))
         n_u = 2 * self.problem.T
         # A sum that any NaN of the QP's data or solution makes NaN (max and clipping skip
         # them).
@@ -199,6 +196,12 @@ class RealTimeIteration:
             return np.asarray(self._interpreted(z, p)).ravel()
         except RuntimeError:
             return None
+
+    def _rolled(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The rollout of ``z`` and its merit, ``[e(z), merit(z)]``."""
+        if self._roll_call is not None:
+            return self._roll_call(z, p)[1]
+        return np.asarray(self._roll(z, p)).ravel()
 
     def to_z(self, w: np.ndarray) -> np.ndarray:
         """The condensed variables of a canonical ``w``."""
@@ -221,20 +224,34 @@ class RealTimeIteration:
         z = self.to_z(w0)
         nz, ne = self.nz, self.problem.ne
         self.qps, self.status = 0, "Maximum_Iterations_Exceeded"
+        merit = self._rolled(z, p)[-1] if self.line_search else 0.0
         E = None
         for _ in range(self.max_qps):
             out = self._step(z, p)
             self.qps += 1
-            if out is None or not (np.all(np.isfinite(out))
-                                   and out[-1] <= QP_FEASIBILITY):
+            if out is None or not (np.all(np.isfinite(out)) and out[-1] <= QP_FEASIBILITY):
                 self.status = "rti_qp_failed"
                 return None
-            z, E = out[:nz], out[nz:nz + ne]
+            znew, rolled = out[:nz], out[nz:nz + ne + 1]
+            if self.line_search and rolled[-1] > merit:
+                znew, rolled = self._shorter(z, znew, merit, p)
+            z, E, merit = znew, rolled[:ne], rolled[-1]
             self.moved = float(out[-3])
             if self.moved <= self.step_tol:
                 self.status = "Solve_Succeeded"
                 break
         return self.to_w(z, E)
+
+    def _shorter(self, z: np.ndarray, full: np.ndarray, merit: float, p: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Half the step from ``z`` to ``full`` if its merit is no higher than ``merit``,
+        else a quarter; with its rollout and merit."""
+        half = z + 0.5 * (full - z)
+        rolled = self._rolled(half, p)
+        if rolled[-1] <= merit:
+            return half, rolled
+        quarter = z + 0.25 * (full - z)
+        return quarter, self._rolled(quarter, p)
 
 
 __all__ = ["MAX_QPS", "SLACK_CURVATURE", "STEP_TOL", "RealTimeIteration"]

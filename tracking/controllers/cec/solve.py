@@ -87,8 +87,8 @@ class CecSolvers:
                 options, max_iter=max(options.max_iter, FATROP_COLD_ITER)), warm=False)
             if self.solver_name == "rti":
                 start = time.perf_counter()
-                self.rti = RealTimeIteration(pb, options.rti_iterations,
-                                             line_search=options.rti_line_search)
+                self.rti = RealTimeIteration(pb, options.rti_iterations, options.rti_tol,
+                                             options.rti_line_search)
                 self.build_s += time.perf_counter() - start
                 self.solver = self.cold_solver
             else:
