@@ -88,15 +88,21 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    results = {plant: measure(plant, args.seeds) for plant in ("kinematic", "mujoco")}
+    report({plant: measure(plant, args.seeds) for plant in ("kinematic", "mujoco")},
+           args.json)
+
+
+def report(results: dict, json_path: str | None) -> None:
+    """Print the Markdown table of ``results`` (plant -> :func:`measure`'s), and write
+    them to ``json_path`` if given."""
     print("| plant | solver | noise off: median / p99 ms | noisy seeds, all steps | "
           "speed-up (noisy median) | tracking_error off / noisy mean | collisions | "
           "rescues (noisy) |")
     print("|---|---|---|---|---|---|---|---|")
     for plant, res in results.items():
         print("\n".join(rows(plant, res)))
-    if args.json:
-        with open(args.json, "w") as fh:
+    if json_path:
+        with open(json_path, "w") as fh:
             json.dump(results, fh)
 
 

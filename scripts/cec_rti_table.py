@@ -9,9 +9,8 @@ one line per run and the README's table as Markdown.
 from __future__ import annotations
 
 import argparse
-import json
 
-from cec_codegen_table import measure, rows
+from cec_codegen_table import measure, report
 
 VARIANTS = {
     plant: [{"solver": "fatrop", "codegen": "auto"},
@@ -26,16 +25,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    results = {plant: measure(plant, args.seeds, VARIANTS) for plant in VARIANTS}
-    print("| plant | solver | noise off: median / p99 ms | noisy seeds, all steps | "
-          "speed-up (noisy median) | tracking_error off / noisy mean | collisions | "
-          "rescues (noisy) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for plant, res in results.items():
-        print("\n".join(rows(plant, res)))
-    if args.json:
-        with open(args.json, "w") as fh:
-            json.dump(results, fh)
+    report({plant: measure(plant, args.seeds, VARIANTS) for plant in VARIANTS}, args.json)
 
 
 if __name__ == "__main__":
