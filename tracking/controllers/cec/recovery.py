@@ -91,7 +91,7 @@ class Recovery:
         inside = self.scenario.arena.clearance(state[:2], self.policy.margin_pad) < 0.0
         for U in self.escape_guesses(state):
             w0 = solving.guess(e0, ref, p, u_prev, U)
-            cand = self._solve_from(w0, p) if inside else None
+            cand = solving.attempt(w0, *solving.zeros(), p=p, cold=True) if inside else None
             # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
             # that satisfy every constraint): when the solver stops short from it (seen:
             # the iteration limit on every escape of a parked MuJoCo run), it is kept.
@@ -102,15 +102,6 @@ class Recovery:
                     best, best_f = (w, lam_x, lam_g), f
         self.escapes += int(best is not result)
         return best
-
-    def _solve_from(self, w0: np.ndarray, p: np.ndarray):
-        """A solve from the guess ``w0``: the real-time iteration's where CEC runs it
-        (its QPs from the guess; a cold FATROP solve costs 5-15 ms, the p99's steps), else
-        the primary solver's from a cold start."""
-        solving = self.solving
-        if solving.solvers.rti is not None:
-            return solving.attempt(w0, None, None, p=p)
-        return solving.attempt(w0, *solving.zeros(), p=p, cold=True)
 
     # ------------------------------------------------------------------ veto
     def hits_next(self, state: np.ndarray, u: np.ndarray, u_prev: np.ndarray) -> bool:
