@@ -155,6 +155,7 @@ def test_closed_loop_it_tracks_as_fatrop_does(sim):
         if solver == "rti":
             info = ctrl.info()
             assert info["solver"] == "rti" and info["retries"] == 0
+            assert info["hessian"] == "gauss-newton" and info["compiled"] is False  # suite
             assert info["statuses"].get("Maximum_Iterations_Exceeded", 0) > 0
     assert errors["rti"] <= 1.03 * errors["fatrop"]
 

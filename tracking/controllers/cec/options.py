@@ -163,9 +163,9 @@ class CecOptions:
             value = getattr(self, key)
             if not np.isfinite(value) or value <= 0:
                 raise OptionError(key, f"must be > 0, got {value}")
-        self._check_rti()
+        self._check_solver()
 
-    def _check_rti(self) -> None:
+    def _check_solver(self) -> None:
         """The Hessian, the real-time iteration's settings, and what each solver cannot
         be combined with."""
         if self.hessian not in HESSIANS:

@@ -54,7 +54,7 @@ class CecSolvers:
         self.libraries: dict[str, str | None] = {}  # plugin -> its compiled library
         self.build_s = 0.0
         self._gn_hessian: ca.Function | None = None
-        if options.hessian == "gauss-newton":
+        if options.hessian == "gauss-newton" and options.solver != "rti":  # rti: its own
             lf, lg = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", pb.ng)
             hess = lf * ca.hessian(pb.f, pb.w)[0]
             self._gn_hessian = ca.Function("cec_gn", [pb.w, pb.p, lf, lg], [ca.triu(hess)])
@@ -91,6 +91,7 @@ class CecSolvers:
                                              options.rti_line_search)
                 self.build_s += time.perf_counter() - start
                 self.solver = self.cold_solver
+                self.hessian = "gauss-newton"  # the iteration's (FATROP's fallback: exact)
             else:
                 self.solver = self._fatrop(options, warm=options.warm_start)
         else:
