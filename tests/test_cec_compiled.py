@@ -32,7 +32,9 @@ OPTIONS = CecOptions(horizon=1, codegen="on", solver="ipopt")
 
 @pytest.fixture(scope="session")
 def cache(tmp_path_factory):
-    """A session-wide cache directory with the default problem's library compiled once."""
+    """A session-wide cache directory with the default problem's library compiled once.
+    The environment is restored before the tests (``in_cache`` sets it for each): held
+    for the session, it let every later test of the suite compile."""
     path = tmp_path_factory.mktemp("cec_cache")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv(compiled.CACHE_ENV, str(path))
@@ -42,7 +44,7 @@ def cache(tmp_path_factory):
             pytest.skip("no C compiler on this machine")
         solvers = CecSolvers(CecProblem(load_scenario("lissajous"), OPTIONS, MODEL))
         assert solvers.compiled
-        yield path
+    return path
 
 
 @pytest.fixture
