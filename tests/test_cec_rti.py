@@ -18,6 +18,7 @@ from tracking.core.errors import OptionError
 from tracking.experiments.run import run
 from tracking.plants import make_simulator, plant_scenario
 from tracking.plants.actuated import ActuatedUnicycle
+from tracking.plants.prediction import EulerModel
 from tracking.problem.scenario import load_scenario
 
 MODEL = ActuatedUnicycle(radius=0.033, track=0.13, J_sigma=0.0051, J_delta=0.0049,
@@ -34,18 +35,28 @@ def _warm_calls(record, options: CecOptions, steps: int = 20):
 
 
 def test_the_condensed_nlp_is_the_problems_own(record_solver_inputs):
-    """At any controls the iteration's rollout satisfies CecProblem's dynamics rows, and a
-    converged iterate's constraints are CecProblem's rows at that point."""
+    """After a single QP, stopped short of convergence, the plan returned is feasible for
+    CecProblem's NLP: its rollout satisfies the dynamics rows, its slacks are the least
+    that satisfy every position row (the QP's satisfy the linearized rows only), its merit
+    is the NLP's cost there, and it is an early stop, counted as inexact."""
     options = CecOptions(horizon=5, rti_iterations=1)
     scenario, calls = _warm_calls(record_solver_inputs, options, steps=8)
     pb = CecProblem(scenario, options, MODEL)
-    rti = RealTimeIteration(pb, max_qps=1)
+    rti = RealTimeIteration(pb, max_qps=1, line_search=True)
     for w0, p in calls:
         w = rti.solve(w0, p)
-        assert w is not None
+        assert w is not None and rti.status == "Maximum_Iterations_Exceeded"
         g = pb.constraints(w, p)
         np.testing.assert_allclose(g[:pb.n_dyn], 0.0, atol=1e-12)
-        assert np.all(w >= pb.lbx - 1e-12) and np.all(w <= pb.ubx + 1e-12)
+        assert pb.violation(w, g) <= 1e-12  # every row and bound
+        i = pb.nu + pb.ne  # the slacks: each stage's least, given its band
+        no_slack = w.copy()
+        no_slack[i:i + pb.ns] = 0.0
+        rows = pb.constraints(no_slack, p)[pb.n_dyn:].reshape(-1, pb.n_per_stage)
+        np.testing.assert_allclose(w[i:i + pb.ns], np.maximum(0.0, -rows.min(axis=1)),
+                                   atol=1e-12)
+        assert rti._rolled(rti.to_z(w), p)[-1] == pytest.approx(pb.objective(w, p),
+                                                                rel=1e-9)
 
 
 @pytest.mark.parametrize("line_search", [False, True])
@@ -139,8 +150,9 @@ def test_a_failed_iteration_is_retried_by_fatrops_full_solve(record_solver_input
 
 @pytest.mark.parametrize("sim", ["kinematic", "mujoco"])
 def test_closed_loop_it_tracks_as_fatrop_does(sim):
-    """Noise off, the default scenario's first 30 s: the one-QP iteration's tracking error
-    within 3 % of FATROP's full solve, no collision, no failed step."""
+    """Noise off, the default scenario's first 30 s: the real-time iteration's tracking
+    error (3 QPs a step at most) within 3 % of FATROP's full solve, no collision, no
+    failed step."""
     scenario = plant_scenario(sim, load_scenario("lissajous",
                                                  overrides={"time.duration": 30.0}))
     errors = {}
@@ -156,8 +168,29 @@ def test_closed_loop_it_tracks_as_fatrop_does(sim):
             info = ctrl.info()
             assert info["solver"] == "rti" and info["retries"] == 0
             assert info["hessian"] == "gauss-newton" and info["compiled"] is False  # suite
-            assert info["statuses"].get("Maximum_Iterations_Exceeded", 0) > 0
+            stopped = info["statuses"].get("Maximum_Iterations_Exceeded", 0)
+            assert stopped > 0 and info["inexact_solves"] == stopped  # early stops
     assert errors["rti"] <= 1.03 * errors["fatrop"]
+
+
+def test_it_compiles_into_cecs_cache_as_cec_codegen_says(tmp_path, monkeypatch):
+    """``cec.codegen=off`` keeps it interpreted; compiled, its libraries go where CEC's
+    others do (``TRACKING_CEC_CACHE``), not under ``XDG_CACHE_HOME``."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cec"))
+    monkeypatch.delenv(compiled.COMPILER_ENV, raising=False)
+    monkeypatch.delenv(compiled.SWITCH_ENV, raising=False)
+    if compiled.find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    scenario = load_scenario("lissajous")
+    off = CecSolvers(CecProblem(scenario, CecOptions(horizon=3, solver="rti", codegen="off"),
+                                EulerModel()))
+    assert off.rti is not None and not off.rti.compiled and not off.compiled
+    assert not list(tmp_path.rglob("cec_rti_*.so"))
+    on = CecSolvers(CecProblem(scenario, CecOptions(horizon=3, solver="rti"), EulerModel()))
+    assert on.rti is not None and on.rti.compiled
+    assert len(list((tmp_path / "cec").glob("cec_rti_*.so"))) == 2  # iteration, rollout
+    assert not list((tmp_path / "xdg").rglob("*.so"))
 
 
 def test_rti_options_are_checked():
@@ -167,3 +200,5 @@ def test_rti_options_are_checked():
         CecOptions(solver="rti", hessian="exact")
     with pytest.raises(OptionError, match="gpi"):
         CecOptions(solver="rti", cost_to_go="gpi")
+    with pytest.raises(OptionError, match="warm_start"):
+        CecOptions(solver="rti", warm_start=False)

@@ -159,6 +159,8 @@ class Batch:
     to ``ROWS`` rows go through buffers made once (a call costs a few µs)."""
 
     def __init__(self, path: Path, fn: ca.Function):
+        if not fn.sparsity_out(0).is_dense() or fn.n_out() != 1:
+            raise ValueError(f"{fn.name()}: a Call needs one dense output")
         self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
         self.n_out = fn.size1_out(0) * fn.size2_out(0)
         self._cols = np.cumsum([0, *self.sizes])
@@ -169,7 +171,9 @@ class Batch:
         self._in = np.empty((ROWS, int(self._cols[-1])))
         self._out = np.empty((ROWS, self.n_out))
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
-        self._lock = threading.Lock()
+        # The C's buffers are the library's (dlopen gives every Call on one file the same
+        # copy): one lock per file.
+        self._lock = _LIBRARY_LOCKS.setdefault(str(Path(path).resolve()), threading.Lock())
 
     def __call__(self, *arrays) -> np.ndarray:
         m = len(arrays[0])
@@ -234,7 +238,7 @@ def compiled_batch(fn: ca.Function, kind: str) -> Batch | None:
 _CALL_C = """
 /* {name} on one dense argument list [input 0, input 1, ...] at `in`, its output at `out`;
    returns {name}'s flag (0: success). Work buffers are static: one call at a time
-   (tracking.core.codegen.Call holds a lock). */
+   (tracking.core.codegen.Call holds the library's lock, shared by every Call on it). */
 static const casadi_real* {name}_arg[{sz_arg}];
 static casadi_real* {name}_res[{sz_res}];
 static casadi_int {name}_iw[{sz_iw}];
@@ -247,12 +251,17 @@ int {name}_call(const casadi_real* in, casadi_real* out) {{
 """
 
 
+_LIBRARY_LOCKS: dict[str, threading.Lock] = {}
+
+
 class Call:
     """A compiled function of dense inputs and one dense output, called on one set of
     inputs: ``call(a_1, ..., a_k)`` returns (flag, output), flag the function's own (0:
     success; a failed solver inside it, for one), through ctypes (a few µs a call)."""
 
     def __init__(self, path: Path, fn: ca.Function):
+        if not fn.sparsity_out(0).is_dense() or fn.n_out() != 1:
+            raise ValueError(f"{fn.name()}: a Call needs one dense output")
         self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
         self.n_out = fn.size1_out(0) * fn.size2_out(0)
         self._cols = np.cumsum([0, *self.sizes])
@@ -263,7 +272,9 @@ class Call:
         self._in = np.empty(int(self._cols[-1]))
         self._out = np.empty(self.n_out)
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
-        self._lock = threading.Lock()
+        # The C's buffers are the library's (dlopen gives every Call on one file the same
+        # copy): one lock per file.
+        self._lock = _LIBRARY_LOCKS.setdefault(str(Path(path).resolve()), threading.Lock())
 
     def __call__(self, *arrays) -> tuple[int, np.ndarray]:
         c = self._cols
@@ -296,19 +307,20 @@ def casadi_solver_flags(*libraries: str) -> tuple[str, ...]:
             f"-Wl,-rpath,{root}")
 
 
-def compiled_call(fn: ca.Function, kind: str, extra_flags: tuple[str, ...] = ()
-                  ) -> Call | None:
+def compiled_call(fn: ca.Function, kind: str, extra_flags: tuple[str, ...] = (),
+                  directory: Path | None = None) -> Call | None:
     """``fn`` (dense inputs, one dense output) compiled for single calls (:class:`Call`,
-    cached under ``cache_root()/kind``, keyed by its serialized expression and
-    :func:`key_fields`, ``extra_flags`` included), or None where compiling is off, no
-    compiler is found or the compile fails (said once on the logger ``tracking``)."""
+    cached under ``directory``, else ``cache_root()/kind``, keyed by its serialized
+    expression and :func:`key_fields`, ``extra_flags`` included), or None where compiling
+    is off, no compiler is found or the compile fails (said once on the logger
+    ``tracking``)."""
     compiler = None if switched_off() else find_compiler()
     if compiler is None:
         return None
     text = json.dumps({"fn": hashlib.sha256(fn.serialize().encode()).hexdigest(),
                        "call": _CALL_C, **key_fields(compiler, extra_flags)}, sort_keys=True)
     key = hashlib.sha256(text.encode()).hexdigest()[:20]
-    target = cache_root() / kind / f"{fn.name()}_{key}.so"
+    target = (directory or cache_root() / kind) / f"{fn.name()}_{key}.so"
     if not target.exists():
         failed = compile_c(lambda name: _write_call(fn, name), target, compiler, fn.name(),
                            extra_flags)

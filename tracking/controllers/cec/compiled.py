@@ -52,7 +52,7 @@ from tracking.core.codegen import (
 )
 
 CACHE_ENV = "TRACKING_CEC_CACHE"
-COMPILED_BY_DEFAULT = ("fatrop",)  # the plugins codegen=auto compiles
+COMPILED_BY_DEFAULT = ("fatrop", "rti")  # the solvers codegen=auto compiles
 
 _log = logging.getLogger("tracking")
 _warned: set[str] = set()  # the fallback's reasons already logged in this process
@@ -67,7 +67,8 @@ def cache_dir() -> Path:
 
 def enabled(codegen: str, plugin: str) -> bool:
     """Whether ``cec.codegen`` asks for the solver ``plugin`` compiled in this process:
-    ``on`` every plugin, ``auto`` only FATROP (where compiling pays, see CecOptions)."""
+    ``on`` every plugin, ``auto`` only FATROP and the real-time iteration (where compiling
+    pays, see CecOptions)."""
     if switched_off():
         return False
     return codegen == "on" or (codegen == "auto" and plugin in COMPILED_BY_DEFAULT)

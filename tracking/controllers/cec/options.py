@@ -180,6 +180,9 @@ class CecOptions:
         if self.solver == "rti" and self.cost_to_go == "gpi":
             raise OptionError("solver", "rti is not available with cost_to_go=gpi (its "
                               "terminal value's curvature is not kept convex)")
+        if self.solver == "rti" and not self.warm_start:
+            raise OptionError("solver", "rti needs warm_start=true (it iterates from the "
+                              "previous plan; cold, every step would be FATROP's)")
         if not 1 <= self.rti_iterations <= 50:
             raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
         if not (np.isfinite(self.rti_tol) and self.rti_tol > 0):

@@ -17,11 +17,14 @@ dynamics or the obstacle distances (a linearized distance ‖p − c‖ ≥ r is
 half-plane, which lies inside the free set), and ``SLACK_CURVATURE`` on the slacks, whose
 cost is linear, so that the QP is strictly convex. DAQP (a dual active-set solver,
 bundled in CasADi's wheel) solves it. The step is taken whole (``line_search`` off, as a
-real-time iteration does), or (on) the first of α = 1, ½, ¼ of it whose exact L1 merit
-(the cost with each stage's least slack that satisfies its rows) is no higher than the
-iterate's: full steps oscillated by 0.1–0.4 around FATROP's plan on a state far from the
-reference, and the merit's choice reaches it (measured). The iterations stop when a step
-moves no control more than ``step_tol`` or after ``max_qps``.
+real-time iteration does), or (on) the first of α = 1, ½ of it whose exact L1 merit
+(the cost with each stage's least slack and band that satisfy its rows) is no higher
+than the iterate's, else α = ¼: full steps oscillated by 0.1–0.4 around FATROP's plan on
+a state far from the reference, and the merit's choice reaches it (measured). The
+iterations stop when a step moves no control more than ``step_tol`` or after
+``max_qps``; either way the plan returned carries those least slacks and band, so it
+satisfies the NLP's rows (the QP's slacks satisfy its linearized rows only), and one
+stopped by ``max_qps`` is an early stop, counted as inexact.
 
 One iteration (linearization, QP, step and its choice, the new rollout) is one CasADi
 function of (z, p), written as C with DAQP's own C linked from CasADi's wheel, compiled
@@ -36,6 +39,8 @@ step with FATROP's full solve from the shifted solution, then as FATROP's steps 
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -55,7 +60,10 @@ class RealTimeIteration:
     :meth:`solve` maps a canonical ``w`` (:class:`CecProblem`'s order) to the next."""
 
     def __init__(self, pb: CecProblem, max_qps: int = MAX_QPS, step_tol: float = STEP_TOL,
-                 line_search: bool = False):
+                 line_search: bool = False, compile: bool = True,
+                 directory: Path | None = None):
+        """``compile``: generate and compile the iteration's C (cached in ``directory``,
+        by default ``cache_root()/cec``); off, or where that fails, interpreted."""
         self.problem, self.max_qps, self.step_tol = pb, max_qps, step_tol
         self.line_search = line_search
         T, S = pb.T, pb.ns
@@ -70,19 +78,22 @@ class RealTimeIteration:
         E = ca.horzcat(*errs[1:])
         lin = ca.Function("cec_rti_lin", [z, pb.p], [ca.densify(H), ca.densify(grad),
                                                      ca.densify(c), ca.densify(A)])
-        # The rollout of z and its merit, one function (the new iterate's, and a shorter
-        # step's where the line search needs it).
+        # The rollout of z, its least slacks (and band) and its merit, one function (the
+        # new iterate's, and a shorter step's where the line search needs it).
         roll = ca.Function("cec_rti_roll", [z, pb.p], [ca.vertcat(
-            ca.vec(E), self._merit(U, s, band, E, c))])
+            ca.vec(E), *self._merit(U, s, band, E, c))])
+        self.n_roll = 3 * T + S * (1 + hb) + 1
         # Bounds of z: the control box, slacks >= 0, the band within its stage's bound.
         self.lbz = np.concatenate([pb.lbx[:2 * T], np.zeros(S * (1 + hb))])
         self.ubz = np.concatenate([pb.ubx[:2 * T], np.full(S, np.inf),
                                    pb.band_max if hb else np.zeros(0)])
         # Compiled, the iteration with DAQP's C (CasADi's wheel ships it); else
         # interpreted, with the scenario's numbers folded into the NLP's functions.
-        self._call = compiled_call(self._iteration(lin, roll), "cec",
-                                   casadi_solver_flags("daqp"))
-        self._roll_call = compiled_call(roll, "cec") if self._call is not None else None
+        self._call = (compiled_call(self._iteration(lin, roll), "cec",
+                                    casadi_solver_flags("daqp"), directory)
+                      if compile else None)
+        self._roll_call = (compiled_call(roll, "cec", directory=directory)
+                           if self._call is not None else None)
         self.compiled = self._call is not None and self._roll_call is not None
         if not self.compiled:
             fold = [pb._numbers], [ca.DM(pb.number_values)]
@@ -91,6 +102,7 @@ class RealTimeIteration:
             self._interpreted, self._roll = self._iteration(lin, roll), roll
         self.qps = 0  # QPs of the last solve
         self.moved = 0.0  # the largest control change of its last QP
+        self.violation = 0.0  # the plan's largest violation of the bounds
         self.status = "unsolved"
 
     def _rollout(self, U: ca.SX) -> tuple[list, ca.SX]:
@@ -150,29 +162,34 @@ class RealTimeIteration:
                          [ca.SX.zeros(n_extra, 2 * T), SLACK_CURVATURE * ca.SX.eye(n_extra)]])
         return H, g_z + J_z.T @ g_e, c, A_z + A_e @ J_z
 
-    def _merit(self, U, s, band, E: ca.SX, c: ca.SX) -> ca.SX:
-        """The exact L1 merit: the cost with each stage's least slack that satisfies its
-        rows ``c`` (the band taken as slack)."""
+    def _merit(self, U, s, band, E: ca.SX, c: ca.SX) -> list:
+        """Each stage's least slack (and band) that satisfy its rows ``c`` (the band, the
+        cheaper, first up to its bound), and the exact L1 merit: the cost with them."""
         pb, T, S = self.problem, self.problem.T, self.problem.ns
         e0, offsets = pb.symbols["e0"], pb.symbols["offsets"]
         slacks = ca.vertcat(s, *([band] if self.has_band else []))
         c0 = ca.substitute(c, slacks, ca.DM.zeros(slacks.shape[0]))
         npr = pb.n_per_stage
-        least = [ca.fmax(0.0, -ca.mmin(c0[i * npr:(i + 1) * npr])) for i in range(S)]
+        need = ca.vertcat(*[ca.fmax(0.0, -ca.mmin(c0[i * npr:(i + 1) * npr]))
+                            for i in range(S)]) if S else ca.DM.zeros(0)
+        b_least = ca.fmin(need, ca.DM(pb.band_max)) if self.has_band else ca.DM.zeros(S)
+        s_least = need - b_least
         errs = [e0] + [ca.vertcat(E[:2, t] + offsets[:, t], E[2, t]) for t in range(T)]
-        zero = ca.DM.zeros(S)
-        return (pb._cost(pb.scenario, errs, U, zero, zero)
-                + pb.options.slack_penalty * sum(least, ca.SX(0.0)))
+        merit = pb._cost(pb.scenario, errs, U, s_least, b_least)
+        return [s_least, *([b_least] if self.has_band else []), merit]
 
     def _iteration(self, lin: ca.Function, roll: ca.Function) -> ca.Function:
         """One iteration as one function of (z, p): linearize, solve the QP, take the whole
-        step; its output ``[z⁺, e(z⁺), merit(z⁺), ‖Δu‖∞, Σ, v]``, Σ a sum of all its
+        step; its output ``[z⁺, roll(z⁺), ‖Δu‖∞, Σ, v]`` (roll: the errors, the least
+        slacks and band, the merit), Σ a sum of all its
         numbers (NaN when any is), v the QP solution's largest violation of its own
         constraints and bounds."""
         nz, nc = self.nz, self.nc
+        # A QP DAQP does not solve fails the call, compiled (the generated C returns 1)
+        # and interpreted (an error) alike.
         qp = ca.conic("cec_rti_qp", "daqp", {"h": ca.Sparsity.dense(nz, nz),
                                              "a": ca.Sparsity.dense(nc, nz)},
-                      {"error_on_fail": False, "print_time": False})
+                      {"error_on_fail": True, "print_time": False})
         z, p = ca.MX.sym("z", nz), ca.MX.sym("p", self.problem.np)
         H, g, c, A = lin(z, p)
         lbz, ubz = ca.DM(self.lbz), ca.DM(self.ubz)
@@ -198,7 +215,7 @@ class RealTimeIteration:
             return None
 
     def _rolled(self, z: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """The rollout of ``z`` and its merit, ``[e(z), merit(z)]``."""
+        """The rollout of ``z``: its errors, least slacks (and band) and merit."""
         if self._roll_call is not None:
             return self._roll_call(z, p)[1]
         return np.asarray(self._roll(z, p)).ravel()
@@ -212,40 +229,45 @@ class RealTimeIteration:
             parts.append(w[i + pb.ns:])
         return np.clip(np.concatenate(parts), self.lbz, self.ubz)
 
-    def to_w(self, z: np.ndarray, E: np.ndarray) -> np.ndarray:
-        """The canonical ``w`` of condensed ``z`` and its rollout ``E`` (3T, column-major)."""
+    def to_w(self, z: np.ndarray, rolled: np.ndarray) -> np.ndarray:
+        """The canonical ``w`` of the controls of ``z`` and their rollout ``rolled``
+        (:meth:`_rolled`: the errors, 3T column-major, then the least slacks and band)."""
         pb = self.problem
-        band = z[pb.nu + pb.ns:] if self.has_band else np.zeros(pb.nb)
-        return np.concatenate([z[:pb.nu], E, z[pb.nu:pb.nu + pb.ns], band])
+        ne, ns = pb.ne, pb.ns
+        band = rolled[ne + ns:ne + 2 * ns] if self.has_band else np.zeros(pb.nb)
+        return np.concatenate([z[:pb.nu], rolled[:ne], rolled[ne:ne + ns], band])
 
     def solve(self, w0: np.ndarray, p: np.ndarray) -> np.ndarray | None:
         """Up to ``max_qps`` Gauss-Newton steps from ``w0``: the canonical ``w`` reached
         (its errors the exact rollout of its controls), or None when a QP failed."""
         z = self.to_z(w0)
-        nz, ne = self.nz, self.problem.ne
+        nz, nr = self.nz, self.n_roll
         self.qps, self.status = 0, "Maximum_Iterations_Exceeded"
         merit = self._rolled(z, p)[-1] if self.line_search else 0.0
-        E = None
+        rolled = None
         for _ in range(self.max_qps):
             out = self._step(z, p)
             self.qps += 1
             if out is None or not (np.all(np.isfinite(out)) and out[-1] <= QP_FEASIBILITY):
                 self.status = "rti_qp_failed"
                 return None
-            znew, rolled = out[:nz], out[nz:nz + ne + 1]
+            znew, rolled = out[:nz], out[nz:nz + nr]
             if self.line_search and rolled[-1] > merit:
                 znew, rolled = self._shorter(z, znew, merit, p)
-            z, E, merit = znew, rolled[:ne], rolled[-1]
+            z, merit = znew, rolled[-1]
             self.moved = float(out[-3])
             if self.moved <= self.step_tol:
                 self.status = "Solve_Succeeded"
                 break
-        return self.to_w(z, E)
+        w = self.to_w(z, rolled)
+        pb = self.problem
+        self.violation = float(max(np.max(pb.lbx - w), np.max(w - pb.ubx), 0.0))
+        return w
 
     def _shorter(self, z: np.ndarray, full: np.ndarray, merit: float, p: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Half the step from ``z`` to ``full`` if its merit is no higher than ``merit``,
-        else a quarter; with its rollout and merit."""
+        else a quarter (whatever its merit); with its rollout."""
         half = z + 0.5 * (full - z)
         rolled = self._rolled(half, p)
         if rolled[-1] <= merit:

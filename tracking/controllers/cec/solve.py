@@ -87,8 +87,9 @@ class CecSolvers:
                 options, max_iter=max(options.max_iter, FATROP_COLD_ITER)), warm=False)
             if self.solver_name == "rti":
                 start = time.perf_counter()
-                self.rti = RealTimeIteration(pb, options.rti_iterations, options.rti_tol,
-                                             options.rti_line_search)
+                self.rti = RealTimeIteration(
+                    pb, options.rti_iterations, options.rti_tol, options.rti_line_search,
+                    compiled.enabled(options.codegen, "rti"), compiled.cache_dir())
                 self.build_s += time.perf_counter() - start
                 self.solver = self.cold_solver
                 self.hessian = "gauss-newton"  # the iteration's (FATROP's fallback: exact)
@@ -220,10 +221,10 @@ class CecSolvers:
     def stats(self) -> dict:
         """The last call's statistics, FATROP's iteration limit named as IPOPT's where its
         iterate is usable (from a cold start, ``FATROP_MAX_ITER``)."""
-        if self.last_solver is None:  # the real-time iteration's
-            rti = self.rti
+        if self.last_solver is None:  # the real-time iteration's: stopped by its QP
+            rti = self.rti  # limit, an early stop (its plan satisfies the rows, see .rti)
             return {"return_status": rti.status, "iter_count": rti.qps,
-                    "success": rti.status in ("Solve_Succeeded", "Maximum_Iterations_Exceeded")}
+                    "success": rti.status == "Solve_Succeeded", "violation": rti.violation}
         try:
             stats = dict(self.last_solver.stats())
         except RuntimeError:  # CasADi could not name the status (seen with qrqp): a failure
@@ -359,8 +360,9 @@ class SolvePolicy:
         if not np.all(np.isfinite(w)):
             return None
         if not stats.get("success", False):
-            if not (status in _EARLY_STOPS
-                    and pb.violation(w, g) <= self.options.feasibility_tol):
+            # the real-time iteration's rows hold by construction: its bounds are checked
+            violation = stats["violation"] if "violation" in stats else pb.violation(w, g)
+            if not (status in _EARLY_STOPS and violation <= self.options.feasibility_tol):
                 return None
             self.inexact_solves += 1
         return w, lam_x, lam_g
