@@ -13,7 +13,7 @@ from tracking.controllers import make_controller
 from tracking.controllers.cec import CecOptions
 from tracking.controllers.cec.cost_to_go import ValueTable
 from tracking.controllers.cec.guidance import DETOUR, Geodesic
-from tracking.controllers.clearance import PASSAGE_SHARE, ClearancePolicy
+from tracking.controllers.clearance import PASSAGE_SHARE, PASSAGE_SIGMAS, ClearancePolicy
 from tracking.controllers.gpi.grid import Grid
 from tracking.controllers.gpi.policy_file import PolicyData
 from tracking.core.errors import OptionError
@@ -114,6 +114,65 @@ def test_cec_drives_through_a_passage_narrower_than_its_pads(write_scenario):
     assert _gap_crossings(result.states) == 1
     assert result.metrics["min_clearance"] > 0.0
     assert result.metrics["tracking_error"] < 10.0
+
+
+def test_a_passage_without_room_for_the_noise_is_closed_to_the_shortest_paths_too(
+        write_scenario):
+    """A 0.1 m footprint leaves 2.5 cm a side in the 0.25 m gap, under PASSAGE_SIGMAS·σ:
+    the pads stay whole there, and the geodesic cost-to-go, its two sides grown by that
+    room, goes round it as they do. With shortest paths that kept the footprint alone the
+    plan went through the closed pads, paying their slack (here 1 crossing, 4.6 cm from
+    an obstacle, tracking_error 9.7; round it 27.3, measured)."""
+    sc = load_scenario(write_scenario(CORRIDOR.replace("[robot]", "[robot]\nradius = 0.1")))
+    ctrl = make_controller("cec", {"path_points": 2})
+    ctrl.reset(sc, KinematicSimulator(sc, noise=False).prediction_model())
+    policy = ctrl.problem.policy
+    assert 0.25 / 2 - sc.robot.radius < PASSAGE_SIGMAS * policy.sigma  # no room: closed
+    found = policy.passages(sc.arena)
+    assert not np.any((found.a == 0) & (found.b == 1))  # the obstacles' gap is no passage
+    below, above = np.array([1.5, -0.6]), np.array([1.5, 0.6])
+    assert not ctrl.geodesic.visible(below, above)  # the gap is shut to the shortest paths
+    round_it = ctrl.geodesic.target(below, above)
+    assert round_it is not None and abs(round_it[0] - 1.5) > 0.3  # ... which go round
+    wide = load_scenario(write_scenario(CORRIDOR))  # the point robot: 3σ of room a side
+    ctrl.reset(wide, KinematicSimulator(wide, noise=False).prediction_model())
+    assert ctrl.geodesic.visible(below, above)  # open, as its pads are
+    result = run(sc, KinematicSimulator(sc, noise=False), make_controller(
+        "cec", {"path_points": 2}), seed=0)
+    assert _gap_crossings(result.states) == 0
+    assert result.metrics["collisions"] == 0
+    assert result.metrics["min_clearance"] > 0.1  # round the obstacles, not between them
+
+
+def test_only_the_sides_of_a_passage_closed_for_the_noise_are_grown(write_scenario):
+    """closing_growth: PASSAGE_SIGMAS·σ on both sides of a passage between two obstacles
+    that the robot fits through without that room each side, twice it on an obstacle whose
+    passage to a wall is such; nothing for a passage with the room, one the robot does
+    not fit through (shut by the footprint already), or one whose obstacle has another
+    such passage (a row of three, as in clutter)."""
+    sc = load_scenario(write_scenario("""
+name = "gaps"
+[robot]
+radius = 0.1
+start = [-2.0, -2.0, 0.0]
+[arena]
+bounds = [-3.0, 3.0, -3.0, 3.0]
+obstacles = [[-1.0, 0.0, 0.3], [-0.45, 0.0, 0.2], [1.0, 0.0, 0.3], [1.9, 0.0, 0.3],
+             [0.0, 2.45, 0.3], [0.0, -1.5, 0.3], [0.55, -1.5, 0.1],
+             [-2.2, 1.0, 0.2], [-1.5, 1.0, 0.2], [-0.8, 1.0, 0.2]]
+"""))
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions().for_plant())
+    need = PASSAGE_SIGMAS * policy.sigma
+    # gaps: 0-1 0.05 m (under the 0.2 m footprint: shut already), 2-3 0.3 m (0.05 a side:
+    # closed for the noise), obstacle 4 to the top wall 0.25 m (closed), 5-6 0.15 m
+    # (under the footprint), 7-8 and 8-9 0.3 m (closed, but 8 has two), the rest wide open
+    grow = policy.closing_growth(sc.arena)
+    assert grow == pytest.approx([0.0, 0.0, need, need, 2 * need, 0.0, 0.0, 0.0, 0.0, 0.0])
+    wide = load_scenario(write_scenario(
+        'name = "g"\n[robot]\nstart = [-2.0, -2.0, 0.0]\n'
+        '[arena]\nobstacles = [[1.0, 0.0, 0.3], [1.9, 0.0, 0.3]]\n'))
+    roomy = ClearancePolicy.from_options(wide, cec=CecOptions().for_plant())
+    assert np.all(roomy.closing_growth(wide.arena) == 0.0)  # the point robot: 0.15 m a side
 
 
 def test_geodesic_distance_matches_the_shortest_way_around_a_circle(write_scenario):

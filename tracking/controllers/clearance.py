@@ -147,28 +147,36 @@ class ClearancePolicy:
         between samples strays from the chord (CEC's ``chord_pad``). ``widest``: the
         largest pad they will cap; a passage wider than twice that plus the bulge caps
         none (:meth:`passage_pad`) and is left out (in a cluttered room, most pairs)."""
-        obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
-        xmin, xmax, ymin, ymax = arena.bounds
-        n = len(obs)
-        c, r = obs[:, :2], obs[:, 2]
-        i, j = np.triu_indices(n, k=1)  # obstacle pairs, i < j
-        d = c[j] - c[i]
-        dist = np.hypot(d[:, 0], d[:, 1])
-        u = d / np.maximum(dist, 1e-12)[:, None]
-        g_pair = dist - r[i] - r[j]
-        mid_pair = c[i] + u * (r[i] + g_pair / 2)[:, None]
-        walls = np.array([(-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0)])
-        g_wall = np.column_stack([c[:, 0] - r - xmin, xmax - c[:, 0] - r,
-                                  c[:, 1] - r - ymin, ymax - c[:, 1] - r])  # (n, 4)
-        mid_wall = c[:, None, :] + walls[None] * (r[:, None] + g_wall / 2)[..., None]
-        a = np.concatenate([i, np.repeat(np.arange(n), 4)])
-        b = np.concatenate([j, np.tile(n + np.arange(4), n)])
-        g = np.concatenate([g_pair, g_wall.ravel()])
-        mid = np.concatenate([mid_pair, mid_wall.reshape(-1, 2)])
+        a, b, g, mid = _pairs(arena)
         keep = g / 2.0 - (self.radius + bulge) >= PASSAGE_SIGMAS * self.sigma
         if widest is not None:
             keep &= ~(widest + bulge < g / 2.0)  # as passage_pad tells a pad it caps
         return Passages(a[keep], b[keep], g[keep], mid[keep])
+
+    def closing_growth(self, arena: Any, bulge: float = 0.0) -> np.ndarray:
+        """How much to grow each obstacle (n,) [m] beyond the footprint and ``bulge`` so
+        that the passages the robot fits through (G/2 ≥ radius + ``bulge``) without the
+        noise room :meth:`passages` asks of an open one close, as CEC's pads keep them:
+        ``PASSAGE_SIGMAS``·σ on each side of such a passage between two obstacles, twice
+        that on the obstacle beside such a passage to a wall; 0 elsewhere."""
+        a, b, g, _ = _pairs(arena)
+        n = len(np.asarray(arena.obstacles, float).reshape(-1, 3))
+        room = g / 2.0 - (self.radius + bulge)
+        need = PASSAGE_SIGMAS * self.sigma
+        shut = (room >= 0.0) & (room < need)
+        # Only a passage whose obstacles have no other such passage: in clutter, where
+        # each obstacle has several, growing them walls off whole regions and the shortest
+        # paths go round the clutter (MuJoCo, generated mixed-31-024: 309 against 232,
+        # measured).
+        count = np.bincount(np.concatenate([a[shut], b[shut][b[shut] < n]]), minlength=n)
+        shut &= (count[a] == 1) & ((b >= n) | (count[np.minimum(b, n - 1)] == 1))
+        grow = np.zeros(n)
+        pair = shut & (b < n)
+        np.maximum.at(grow, a[pair], need)
+        np.maximum.at(grow, b[pair], need)
+        wall = shut & (b >= n)
+        np.maximum.at(grow, a[wall], 2.0 * need)
+        return grow
 
     def passage_gaps(self, arena: Any, bulge: float = 0.0, near: Any = None,
                      reach: float = 0.0, passages: Passages | None = None
@@ -253,5 +261,29 @@ class ClearancePolicy:
             return np.clip((self.ramp - clear) / self.ramp, 0.0, 1.0)
         return (clear < 0).astype(float)
 
+
+def _pairs(arena: Any) -> tuple[np.ndarray, ...]:
+    """Every two obstacles, and every obstacle and wall: their sides ``a`` < ``b``
+    (obstacles 0..n-1, the walls n..n+3: xmin, xmax, ymin, ymax), the gap G between their
+    surfaces and its midpoint (m, 2)."""
+    obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
+    xmin, xmax, ymin, ymax = arena.bounds
+    n = len(obs)
+    c, r = obs[:, :2], obs[:, 2]
+    i, j = np.triu_indices(n, k=1)  # obstacle pairs, i < j
+    d = c[j] - c[i]
+    dist = np.hypot(d[:, 0], d[:, 1])
+    u = d / np.maximum(dist, 1e-12)[:, None]
+    g_pair = dist - r[i] - r[j]
+    mid_pair = c[i] + u * (r[i] + g_pair / 2)[:, None]
+    walls = np.array([(-1.0, 0.0), (1.0, 0.0), (0.0, -1.0), (0.0, 1.0)])
+    g_wall = np.column_stack([c[:, 0] - r - xmin, xmax - c[:, 0] - r,
+                              c[:, 1] - r - ymin, ymax - c[:, 1] - r])  # (n, 4)
+    mid_wall = c[:, None, :] + walls[None] * (r[:, None] + g_wall / 2)[..., None]
+    a = np.concatenate([i, np.repeat(np.arange(n), 4)])
+    b = np.concatenate([j, np.tile(n + np.arange(4), n)])
+    g = np.concatenate([g_pair, g_wall.ravel()])
+    mid = np.concatenate([mid_pair, mid_wall.reshape(-1, 2)])
+    return a, b, g, mid
 
 __all__ = ["AVOIDING_DELTA", "BLIND_DELTA", "BLIND_MARGIN", "ClearancePolicy", "filter_delta"]

@@ -48,8 +48,13 @@ class CecController(Controller):
         self._plan: np.ndarray | None = None
         # The shortest paths keep the footprint (and the model's path-to-chord distance):
         # with the margin too they closed the corridors the capped pads open (measured).
-        pad = float(self.problem.policy.radius + self.problem.chord_pad)
-        self.geodesic = (geodesic_for(scenario, pad, self.options.guidance_resolution)
+        # The sides of a passage the pads keep closed (too little room for the noise) are
+        # grown to close it to them too: through one, the plans followed them, paying the
+        # pads' slack (generated MuJoCo corridors: 11 of 40 runs touching, measured).
+        policy, bulge = self.problem.policy, self.problem.chord_pad
+        self.geodesic = (geodesic_for(scenario, policy.radius + bulge,
+                                      self.options.guidance_resolution,
+                                      policy.closing_growth(scenario.arena, bulge))
                          if self.options.cost_to_go == "geodesic" else None)
         self.guided_steps = 0  # steps whose cost had a virtual target (a blocked view)
         self._slot_ids = list(range(self.problem.K))  # the obstacles in the NLP's slots

@@ -46,10 +46,11 @@ DETOUR = 0.3
 
 class Geodesic:
     """Shortest-path distances through the free space of one scenario: where the robot's
-    centre keeps ``pad`` (footprint and margin) from every obstacle and wall, on a grid
-    ``resolution`` apart."""
+    centre keeps ``pad`` (footprint and margin) from every obstacle and wall, and
+    ``grow`` (n,) more from each obstacle, on a grid ``resolution`` apart."""
 
-    def __init__(self, scenario: Scenario, pad: float, resolution: float = 0.05):
+    def __init__(self, scenario: Scenario, pad: float, resolution: float = 0.05,
+                 grow: np.ndarray | None = None):
         self.h = h = float(resolution)
         arena = scenario.arena
         self.pad = r = float(pad)
@@ -59,6 +60,8 @@ class Geodesic:
         self.shape = nx, ny = tuple(int(n) + 1 for n in np.floor((hi - self.lo) / h))
         obs = np.asarray(arena.obstacles, float).reshape(-1, 3)
         self.centers, self.radii = obs[:, :2], obs[:, 2] + r
+        if grow is not None and len(obs):
+            self.radii = self.radii + np.asarray(grow, float)
         gx = self.lo[0] + h * np.arange(nx)
         gy = self.lo[1] + h * np.arange(ny)
         self.points = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1)  # (nx, ny, 2)
@@ -219,16 +222,18 @@ class Geodesic:
 
 # Built fields by (scenario fingerprint, pad, resolution): a reset on the same scenario, and
 # the searches it already ran, are reused.
-_CACHE: dict[tuple[str, float], Geodesic] = {}
+_CACHE: dict[tuple, Geodesic] = {}
 _CACHE_SIZE = 4
 
 
-def geodesic_for(scenario: Scenario, pad: float, resolution: float) -> Geodesic:
-    """The :class:`Geodesic` of ``scenario`` for ``pad`` at ``resolution``, built on first
-    use."""
-    key = (scenario.fingerprint(), float(pad), float(resolution))
+def geodesic_for(scenario: Scenario, pad: float, resolution: float,
+                 grow: np.ndarray | None = None) -> Geodesic:
+    """The :class:`Geodesic` of ``scenario`` for ``pad`` at ``resolution``, its obstacles
+    grown by ``grow``, built on first use."""
+    extra = np.zeros(0) if grow is None else np.asarray(grow, float)
+    key = (scenario.fingerprint(), float(pad), float(resolution), extra.tobytes())
     if key not in _CACHE:
         if len(_CACHE) >= _CACHE_SIZE:
             _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = Geodesic(scenario, pad, resolution)
+        _CACHE[key] = Geodesic(scenario, pad, resolution, grow)
     return _CACHE[key]
