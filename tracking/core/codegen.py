@@ -194,18 +194,25 @@ class Batch:
             return self._out[:m].copy()
 
 
-def _write_batch(fn: ca.Function, name: str) -> None:
-    """The C of ``fn`` and of its row loop (``_BATCH_C``) into the file ``name``."""
+def _generate(fn: ca.Function, name: str) -> tuple[np.ndarray, dict[str, int]]:
+    """The C of ``fn`` into the file ``name``; its inputs' offsets in one flat array (the
+    last is their total size) and its work sizes (at least 1 each, as C arrays need)."""
     fn.generate(name, {"with_header": False})
     sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
-    offsets = np.cumsum([0, *sizes])
+    work = {"sz_arg": fn.sz_arg(), "sz_res": fn.sz_res(), "sz_iw": fn.sz_iw(),
+            "sz_w": fn.sz_w()}
+    return np.cumsum([0, *sizes]), {k: max(int(v), 1) for k, v in work.items()}
+
+
+def _write_batch(fn: ca.Function, name: str) -> None:
+    """The C of ``fn`` and of its row loop (``_BATCH_C``) into the file ``name``."""
+    offsets, work = _generate(fn, name)
     set_args = "\n".join(f"    arg[{j}] = in + {offsets[-1]} * i + {offsets[j]};"
-                         for j in range(len(sizes)))
+                         for j in range(len(offsets) - 1))
     with open(name, "a") as fh:
         fh.write(_BATCH_C.format(
             name=fn.name(), n_out=fn.size1_out(0) * fn.size2_out(0), set_args=set_args,
-            stride=int(offsets[-1]), sz_arg=max(fn.sz_arg(), 1), sz_res=max(fn.sz_res(), 1),
-            sz_iw=max(fn.sz_iw(), 1), sz_w=max(fn.sz_w(), 1)))
+            stride=int(offsets[-1]), **work))
 
 
 @functools.lru_cache(maxsize=256)
@@ -288,15 +295,11 @@ class Call:
 
 def _write_call(fn: ca.Function, name: str) -> None:
     """The C of ``fn`` and of its one-call entry (``_CALL_C``) into the file ``name``."""
-    fn.generate(name, {"with_header": False})
-    sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
-    offsets = np.cumsum([0, *sizes])
+    offsets, work = _generate(fn, name)
     set_args = "\n".join(f"  {fn.name()}_arg[{j}] = in + {offsets[j]};"
-                         for j in range(len(sizes)))
+                         for j in range(len(offsets) - 1))
     with open(name, "a") as fh:
-        fh.write(_CALL_C.format(
-            name=fn.name(), set_args=set_args, sz_arg=max(fn.sz_arg(), 1),
-            sz_res=max(fn.sz_res(), 1), sz_iw=max(fn.sz_iw(), 1), sz_w=max(fn.sz_w(), 1)))
+        fh.write(_CALL_C.format(name=fn.name(), set_args=set_args, **work))
 
 
 def casadi_solver_flags(*libraries: str) -> tuple[str, ...]:
