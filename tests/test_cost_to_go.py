@@ -175,6 +175,37 @@ obstacles = [[-1.0, 0.0, 0.3], [-0.45, 0.0, 0.2], [1.0, 0.0, 0.3], [1.9, 0.0, 0.
     assert np.all(roomy.closing_growth(wide.arena) == 0.0)  # the point robot: 0.15 m a side
 
 
+def test_the_growth_never_closes_a_passage_the_pads_keep_open(write_scenario):
+    """Two obstacles in a 2 m high arena, each 0.25 m from its wall (closed for the noise)
+    and 0.4 m apart (0.1 m a side for the 0.1 m footprint: open). Growing each by the 4σ
+    its wall passage lacks left the open passage 0.2 − 0.32 wide to the shortest paths:
+    the way along the arena was cut (an infinite distance, found by review). Their
+    closed passages are left ungrown, and the way stays the straight line."""
+    sc = load_scenario(write_scenario("""
+name = "two"
+[robot]
+radius = 0.1
+start = [-1.1, 0.0, 1.5708]
+[reference]
+kind = "circle"
+center = [-1.9, 0.0]
+radius = 0.8
+[arena]
+bounds = [-3.0, 3.0, -1.0, 1.0]
+obstacles = [[0.0, 0.475, 0.275], [0.0, -0.475, 0.275]]
+"""))
+    policy = ClearancePolicy.from_options(sc, cec=CecOptions().for_plant())
+    found = policy.passages(sc.arena)
+    assert np.any((found.a == 0) & (found.b == 1))  # the pads keep it open
+    grow = policy.closing_growth(sc.arena)
+    assert np.all(grow == 0.0)
+    geo = Geodesic(sc, sc.robot.radius, 0.05, grow)
+    p, r = np.array([-1.5, 0.0]), np.array([1.5, 0.0])
+    dist, _ = geo.field(geo.cell(r))
+    assert dist[geo.cell(p)] == pytest.approx(3.0, rel=0.02)
+    assert geo.visible(p, r)
+
+
 def test_geodesic_distance_matches_the_shortest_way_around_a_circle(write_scenario):
     sc = load_scenario(write_scenario("""
 name = "one"

@@ -158,7 +158,10 @@ class ClearancePolicy:
         that the passages the robot fits through (G/2 ≥ radius + ``bulge``) without the
         noise room :meth:`passages` asks of an open one close, as CEC's pads keep them:
         ``PASSAGE_SIGMAS``·σ on each side of such a passage between two obstacles, twice
-        that on the obstacle beside such a passage to a wall; 0 elsewhere."""
+        that on the obstacle beside such a passage to a wall; 0 elsewhere, and nothing for
+        a passage whose growth would leave an open passage of its obstacles narrower than
+        2·``PASSAGE_SIGMAS``·σ for the shortest paths (the least an open one leaves them
+        ungrown)."""
         a, b, g, _ = _pairs(arena)
         n = len(np.asarray(arena.obstacles, float).reshape(-1, 3))
         room = g / 2.0 - (self.radius + bulge)
@@ -170,13 +173,16 @@ class ClearancePolicy:
         # measured).
         count = np.bincount(np.concatenate([a[shut], b[shut][b[shut] < n]]), minlength=n)
         shut &= (count[a] == 1) & ((b >= n) | (count[np.minimum(b, n - 1)] == 1))
-        grow = np.zeros(n)
-        pair = shut & (b < n)
-        np.maximum.at(grow, a[pair], need)
-        np.maximum.at(grow, b[pair], need)
-        wall = shut & (b >= n)
-        np.maximum.at(grow, a[wall], 2.0 * need)
-        return grow
+        grow = _growth(a, b, shut, n, need)
+        # A grown obstacle narrows all its passages: where an open one would be left under
+        # the width it has ungrown, its obstacles' closed passages are not grown (dropping
+        # growth only widens the others, so one pass leaves none too narrow).
+        other = np.where(b < n, grow[np.minimum(b, n - 1)], 0.0)
+        tight = (room >= need) & (2.0 * room - grow[a] - other < 2.0 * need - 1e-12)
+        kept = np.ones(n + 4, bool)
+        kept[a[tight]] = False
+        kept[b[tight & (b < n)]] = False  # a wall is never grown
+        return _growth(a, b, shut & kept[a] & kept[b], n, need)
 
     def passage_gaps(self, arena: Any, bulge: float = 0.0, near: Any = None,
                      reach: float = 0.0, passages: Passages | None = None
@@ -260,6 +266,18 @@ class ClearancePolicy:
         if self.ramp > 0:
             return np.clip((self.ramp - clear) / self.ramp, 0.0, 1.0)
         return (clear < 0).astype(float)
+
+
+def _growth(a: np.ndarray, b: np.ndarray, shut: np.ndarray, n: int, need: float
+            ) -> np.ndarray:
+    """:meth:`ClearancePolicy.closing_growth` of the passages ``shut`` (sides a, b)."""
+    grow = np.zeros(n)
+    pair = shut & (b < n)
+    np.maximum.at(grow, a[pair], need)
+    np.maximum.at(grow, b[pair], need)
+    wall = shut & (b >= n)
+    np.maximum.at(grow, a[wall], 2.0 * need)
+    return grow
 
 
 def _pairs(arena: Any) -> tuple[np.ndarray, ...]:
