@@ -193,6 +193,31 @@ def test_it_compiles_into_cecs_cache_as_cec_codegen_says(tmp_path, monkeypatch):
     assert not list((tmp_path / "xdg").rglob("*.so"))
 
 
+def test_without_a_compiler_it_runs_interpreted_and_says_so_once(tmp_path, monkeypatch,
+                                                                  caplog):
+    """No C compiler (``TRACKING_CC`` names none): the iteration and its FATROP fallback
+    are built interpreted, nothing is written to the cache, one line says so, and the
+    controller runs on them."""
+    import logging
+
+    monkeypatch.setenv(compiled.CACHE_ENV, str(tmp_path / "cec"))
+    monkeypatch.setenv(compiled.COMPILER_ENV, "no-such-compiler-xyz")
+    monkeypatch.delenv(compiled.SWITCH_ENV, raising=False)
+    monkeypatch.setattr(compiled, "_warned", set())
+    scenario = load_scenario("lissajous", {"time.duration": 2.0})
+    options = CecOptions(horizon=3, solver="rti")
+    with caplog.at_level(logging.WARNING, logger="tracking"):
+        solvers = CecSolvers(CecProblem(scenario, options, EulerModel()))
+        ctrl = CecController(options)
+        ctrl.reset(scenario, EulerModel())
+        u = ctrl.act(0, np.array(scenario.robot.start))
+    assert solvers.rti is not None and not solvers.rti.compiled and not solvers.compiled
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "no-such-compiler-xyz" in warnings[0]
+    assert not list(tmp_path.rglob("*.so"))
+    assert np.all(np.isfinite(u)) and not ctrl.info()["compiled"]
+
+
 def test_rti_options_are_checked():
     with pytest.raises(OptionError, match="rti_iterations"):
         CecOptions(solver="rti", rti_iterations=0)
