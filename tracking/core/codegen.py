@@ -36,6 +36,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -152,22 +153,39 @@ void {name}_batch(const casadi_real* in, casadi_real* out, casadi_int m) {{
 ROWS = 64  # rows a Batch keeps buffers for (a filter's candidates, GPI's refined controls)
 
 
-class Batch:
+class _Loaded:
+    """A compiled function of dense inputs and one dense output loaded from ``path``: its
+    entry ``<name>_<ENTRY>`` with ``ARGTYPES`` and ``RESTYPE``, its input sizes, their
+    columns in one flat row and its output size."""
+
+    ENTRY = ""
+    ARGTYPES: list = []
+    RESTYPE: Any = None
+
+    def __init__(self, path: Path, fn: ca.Function):
+        if not fn.sparsity_out(0).is_dense() or fn.n_out() != 1:
+            raise ValueError(f"{fn.name()}: a compiled {type(self).__name__} needs one "
+                             f"dense output")
+        self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
+        self.n_out = fn.size1_out(0) * fn.size2_out(0)
+        self._cols = np.cumsum([0, *self.sizes])
+        self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
+        self._fn = getattr(self._lib, f"{fn.name()}_{self.ENTRY}")
+        self._fn.argtypes = self.ARGTYPES
+        self._fn.restype = self.RESTYPE
+
+
+class Batch(_Loaded):
     """A compiled function of dense inputs and one dense output, evaluated on the rows of
     its inputs in one C loop: ``batch(a_1, ..., a_k)`` with a_j of shape (m, size_j)
     returns (m, output size), the output's entries in column-major order (CasADi's). Up
     to ``ROWS`` rows go through buffers made once (a call costs a few µs)."""
 
+    ENTRY = "batch"
+    ARGTYPES = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong]
+
     def __init__(self, path: Path, fn: ca.Function):
-        if not fn.sparsity_out(0).is_dense() or fn.n_out() != 1:
-            raise ValueError(f"{fn.name()}: a Call needs one dense output")
-        self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
-        self.n_out = fn.size1_out(0) * fn.size2_out(0)
-        self._cols = np.cumsum([0, *self.sizes])
-        self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
-        self._fn = getattr(self._lib, f"{fn.name()}_batch")
-        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_longlong]
-        self._fn.restype = None
+        super().__init__(path, fn)
         self._in = np.empty((ROWS, int(self._cols[-1])))
         self._out = np.empty((ROWS, self.n_out))
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
@@ -261,21 +279,17 @@ int {name}_call(const casadi_real* in, casadi_real* out) {{
 _LIBRARY_LOCKS: dict[str, threading.Lock] = {}
 
 
-class Call:
+class Call(_Loaded):
     """A compiled function of dense inputs and one dense output, called on one set of
     inputs: ``call(a_1, ..., a_k)`` returns (flag, output), flag the function's own (0:
     success; a failed solver inside it, for one), through ctypes (a few µs a call)."""
 
+    ENTRY = "call"
+    ARGTYPES = [ctypes.c_void_p, ctypes.c_void_p]
+    RESTYPE = ctypes.c_int
+
     def __init__(self, path: Path, fn: ca.Function):
-        if not fn.sparsity_out(0).is_dense() or fn.n_out() != 1:
-            raise ValueError(f"{fn.name()}: a Call needs one dense output")
-        self.sizes = [fn.size1_in(j) * fn.size2_in(j) for j in range(fn.n_in())]
-        self.n_out = fn.size1_out(0) * fn.size2_out(0)
-        self._cols = np.cumsum([0, *self.sizes])
-        self._lib = ctypes.CDLL(str(path))  # kept: the function lives in it
-        self._fn = getattr(self._lib, f"{fn.name()}_call")
-        self._fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-        self._fn.restype = ctypes.c_int
+        super().__init__(path, fn)
         self._in = np.empty(int(self._cols[-1]))
         self._out = np.empty(self.n_out)
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
