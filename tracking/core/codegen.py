@@ -153,6 +153,9 @@ void {name}_batch(const casadi_real* in, casadi_real* out, casadi_int m) {{
 ROWS = 64  # rows a Batch keeps buffers for (a filter's candidates, GPI's refined controls)
 
 
+_LIBRARY_LOCKS: dict[str, threading.Lock] = {}
+
+
 class _Loaded:
     """A compiled function of dense inputs and one dense output loaded from ``path``: its
     entry ``<name>_<ENTRY>`` with ``ARGTYPES`` and ``RESTYPE``, its input sizes, their
@@ -173,6 +176,9 @@ class _Loaded:
         self._fn = getattr(self._lib, f"{fn.name()}_{self.ENTRY}")
         self._fn.argtypes = self.ARGTYPES
         self._fn.restype = self.RESTYPE
+        # The C's buffers are the library's (dlopen gives every load of one file the same
+        # copy): one lock per file.
+        self._lock = _LIBRARY_LOCKS.setdefault(str(Path(path).resolve()), threading.Lock())
 
 
 class Batch(_Loaded):
@@ -189,9 +195,6 @@ class Batch(_Loaded):
         self._in = np.empty((ROWS, int(self._cols[-1])))
         self._out = np.empty((ROWS, self.n_out))
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
-        # The C's buffers are the library's (dlopen gives every Call on one file the same
-        # copy): one lock per file.
-        self._lock = _LIBRARY_LOCKS.setdefault(str(Path(path).resolve()), threading.Lock())
 
     def __call__(self, *arrays) -> np.ndarray:
         m = len(arrays[0])
@@ -276,9 +279,6 @@ int {name}_call(const casadi_real* in, casadi_real* out) {{
 """
 
 
-_LIBRARY_LOCKS: dict[str, threading.Lock] = {}
-
-
 class Call(_Loaded):
     """A compiled function of dense inputs and one dense output, called on one set of
     inputs: ``call(a_1, ..., a_k)`` returns (flag, output), flag the function's own (0:
@@ -293,9 +293,6 @@ class Call(_Loaded):
         self._in = np.empty(int(self._cols[-1]))
         self._out = np.empty(self.n_out)
         self._ptrs = (self._in.ctypes.data, self._out.ctypes.data)
-        # The C's buffers are the library's (dlopen gives every Call on one file the same
-        # copy): one lock per file.
-        self._lock = _LIBRARY_LOCKS.setdefault(str(Path(path).resolve()), threading.Lock())
 
     def __call__(self, *arrays) -> tuple[int, np.ndarray]:
         c = self._cols
