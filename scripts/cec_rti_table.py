@@ -1,5 +1,5 @@
-"""Measure CEC's real-time iteration (``cec.solver=rti``) beside the default FATROP solve on
-the default scenario, both plants: noise off (seed 0), then noisy seeds 0-4, the variants
+"""Measure CEC's real-time iteration (``cec.solver=rti``, the default) beside FATROP's full
+solve on the default scenario, both plants: noise off (seed 0), then noisy seeds 0-4, the variants
 interleaved run by run in one process (scripts/cec_codegen_table.py's measurement). Prints
 one line per run and the README's table as Markdown.
 
@@ -15,6 +15,7 @@ from cec_codegen_table import measure, report
 VARIANTS = {
     plant: [{"solver": "fatrop", "codegen": "auto"},
             {"solver": "rti", "codegen": "auto", "rti_iterations": 1},
+            {"solver": "rti", "codegen": "auto", "rti_iterations": 3},
             {"solver": "rti", "codegen": "auto"}]
     for plant in ("kinematic", "mujoco")
 }

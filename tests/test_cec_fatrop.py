@@ -14,6 +14,7 @@ import pytest
 
 from tracking.controllers.cec import CecOptions, CecProblem, CecSolvers, compiled
 from tracking.controllers.cec.controller import CecController
+from tracking.controllers.cec.options import auto_solver
 from tracking.controllers.cec.stagewise import StagewiseNlp
 from tracking.core.errors import OptionError
 from tracking.plants.actuated import ActuatedUnicycle
@@ -115,7 +116,8 @@ def cache(tmp_path, monkeypatch):
 
 def test_compiled_fatrop_gives_the_interpreted_iterates_and_auto_compiles_only_it(
         cache, record_solver_inputs):
-    options = CecOptions(horizon=2)  # codegen=auto: FATROP compiled, its IPOPT rescue not
+    # codegen=auto: FATROP compiled, its IPOPT rescue not
+    options = CecOptions(horizon=2, solver="fatrop")
     scenario, calls = _warm_calls(record_solver_inputs, options, steps=10)
     fast = CecSolvers(CecProblem(scenario, options, MODEL))
     slow = CecSolvers(CecProblem(scenario, dataclasses.replace(options, codegen="off"),
@@ -137,7 +139,7 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
     """The scenario's numbers (dt, costs, walls, pads) are parameters of the compiled NLP:
     another scenario of the same shape loads the same library, and its solves are its
     own (the interpreted NLP, those numbers folded in as constants, agrees)."""
-    options = CecOptions(horizon=2)
+    options = CecOptions(horizon=2, solver="fatrop")
     first = CecSolvers(CecProblem(load_scenario("lissajous"), options, MODEL))
     other = load_scenario("lissajous", {"time.dt": 0.4, "cost.q": 3.0, "cost.Q": 4.0,
                                         "robot.radius": 0.12,
@@ -155,15 +157,20 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
         np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
 
 
-def test_both_plants_solve_with_fatrop_by_default_and_gauss_newton_is_refused():
+def test_both_plants_solve_with_the_real_time_iteration_by_default_else_with_fatrop():
+    """solver=auto is the real-time iteration on both plants; FATROP where the iteration
+    does not apply (an exact Hessian, no warm start, GPI's value as the terminal cost),
+    IPOPT with the Gauss-Newton Hessian; FATROP refuses that Hessian."""
     scenario = load_scenario("lissajous")
     for model in (MODEL, EulerModel()):
-        ctrl = CecController(CecOptions(horizon=4))
-        ctrl.reset(scenario, model)
-        assert ctrl.info()["solver"] == "fatrop"
-        gn = CecController(CecOptions(horizon=4, hessian="gauss-newton"))
-        gn.reset(scenario, model)
-        assert gn.info()["solver"] == "ipopt"  # auto with Gauss-Newton's Hessian
+        for options, solver in ((CecOptions(horizon=4), "rti"),
+                                (CecOptions(horizon=4, hessian="exact"), "fatrop"),
+                                (CecOptions(horizon=4, warm_start=False), "fatrop"),
+                                (CecOptions(horizon=4, hessian="gauss-newton"), "ipopt")):
+            ctrl = CecController(options)
+            ctrl.reset(scenario, model)
+            assert ctrl.info()["solver"] == solver, options
+    assert auto_solver(CecOptions(cost_to_go="gpi")) == "fatrop"
     with pytest.raises(OptionError, match="hessian"):
         CecOptions(solver="fatrop", hessian="gauss-newton")
 
@@ -176,7 +183,7 @@ def test_fatrop_retries_a_failed_warm_solve_with_its_default_barrier():
     from tracking.plants.kinematic import KinematicSimulator
 
     scenario = load_scenario("lissajous", {"time.duration": 15})
-    ctrl = CecController(CecOptions(max_iter=1))
+    ctrl = CecController(CecOptions(max_iter=1, solver="fatrop"))
     result = run(scenario, KinematicSimulator(scenario, noise=True), ctrl, seed=0)
     info = ctrl.info()
     assert info["solver"] == "fatrop"

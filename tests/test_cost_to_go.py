@@ -303,15 +303,17 @@ def test_guidance_angle_ends_a_stall_behind_an_obstacle_on_mujoco():
     round is under DETOUR longer, so the default (``guidance_angle`` 180, off) leaves the
     cost Euclidean, whose gradient points into the obstacle, and the robot turns on the
     spot behind it (tracking_error 136.5, measured). At 30 degrees the first leg's angle
-    guides it round (27.8, as the other seeds track). Both with the 0.15 m margin: at
-    MuJoCo's default (0.10 m, by plant) this seed no longer stalls (28.5, measured)."""
+    guides it round (27.8, as the other seeds track). Both with the 0.15 m margin and
+    FATROP's full solve: at MuJoCo's default (0.10 m, by plant) this seed no longer stalls
+    (28.5), nor with the real-time iteration, the default solver (30.7, measured)."""
     from tracking.plants import make_simulator, plant_scenario
 
     sc = plant_scenario("mujoco", load_scenario("tracking/scenarios/held-out/mixed-18-022.toml"))
 
     def error(angle):
         r = run(sc, make_simulator("mujoco", sc, noise=True),
-                make_controller("cec", {"guidance_angle": angle, "margin": 0.15}), seed=4)
+                make_controller("cec", {"guidance_angle": angle, "margin": 0.15,
+                                        "solver": "fatrop"}), seed=4)
         assert r.metrics["collisions"] == 0
         return r.metrics["tracking_error"]
 

@@ -22,11 +22,13 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``fatrop`` on both plants (``ipopt`` with a
-Gauss-Newton Hessian): it tracked the held-out set better than ``sqp`` on the Euler step and
-as well as ``ipopt`` on MuJoCo's identified model, on whose QPs qrqp fails too often near
-obstacles. ``hessian``: exact (``auto``), or ``gauss-newton`` (the cost's own curvature:
-cheaper per iteration on the RK4 model, less robust; not with FATROP). ``sqp`` — CasADi
+Solvers (``solver``): ``auto`` (default) is ``rti`` on both plants, where it applies
+(:func:`.options.auto_solver`: ``fatrop`` with an exact Hessian, ``cost_to_go=gpi`` or no warm
+start; ``ipopt`` with a Gauss-Newton Hessian): it tracked as FATROP's full solve on the
+default scenario and within 0.2-2.6 % of it on the regression and held-out sets, at
+0.4x its step. ``hessian``: exact (``auto`` for the full solves), or ``gauss-newton``
+(the cost's own curvature: cheaper per iteration on the RK4 model, less robust; not with
+FATROP). ``sqp`` — CasADi
 ``sqpmethod`` with the ``qrqp`` active-set QP solver, exact Hessian convexified by
 eigenvalue clipping; ``fatrop`` — the same NLP in its stage order (:mod:`.stagewise`) solved
 by FATROP; ``ipopt`` — the report's solver on the same NLP; ``rti`` — a real-time iteration
@@ -47,8 +49,8 @@ stop-and-turn) and :mod:`.controller` (``CecController``); :mod:`.guidance` (the
 cost-to-go, the default ``cost_to_go``) and :mod:`.cost_to_go` (GPI's value as the terminal
 cost, an option); :mod:`.stagewise` orders the NLP stage by stage for FATROP; :mod:`.rti` is
 the real-time iteration; :mod:`.compiled` writes the NLP's functions as C, compiles and
-caches them on disk (``codegen=auto``, the default, compiles FATROP's: ~30 s once per new
-problem shape on MuJoCo, ~2 s on the Euler step).
+caches them on disk (``codegen=auto``, the default, compiles FATROP's and the real-time
+iteration's: ~30 s once per new problem shape on MuJoCo, ~2 s on the Euler step).
 """
 
 from tracking.controllers.cec.controller import CecController

@@ -41,7 +41,8 @@ class CecOptions:
     # moves continuously (MuJoCo) without a safety filter, else MARGIN_STEPPED.
     margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    solver: Literal["auto", "sqp", "ipopt", "fatrop", "rti"] = "auto"  # see the package docstring
+    # auto: rti where it applies, else fatrop (auto_solver below; the package docstring)
+    solver: Literal["auto", "sqp", "ipopt", "fatrop", "rti"] = "auto"
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
     # model, less robust).
     hessian: Literal["auto", "exact", "gauss-newton"] = "auto"
@@ -50,9 +51,11 @@ class CecOptions:
     # solver=rti (controllers/cec/rti.py): Gauss-Newton QPs a step at most (fewer when one
     # moves no control more than rti_tol), each step chosen by the merit (line search) or
     # taken whole. MuJoCo regression set, seeds 0-4, against FATROP's 46.8 (1 run of 150
-    # touching): 3 with the merit 48.6 (none touching), 2 with it 48.9 (3), 3 whole steps
-    # 49.7 (1), 1 whole step 55.0 (2), measured.
-    rti_iterations: int = 3
+    # touching): 6 with the merit 48.05 (1), 3 with it 48.6 (none touching), 2 with it
+    # 48.9 (3), 3 whole steps 49.7 (1), 1 whole step 55.0 (2); kinematic 40.11 with 6,
+    # 40.42 with 3, FATROP 39.89 (none touching), measured. 10 did not track the held-out
+    # set better than 6 (MuJoCo 64.93 against 64.87) at a 1.3x median step.
+    rti_iterations: int = 6
     rti_tol: float = 1e-3  # ... fewer when a QP moves no control more than this
     rti_line_search: bool = True
     # ... and where its last QP still moved a control more than this, FATROP's full solve
@@ -200,3 +203,26 @@ class CecOptions:
             return self
         swept = bool(getattr(model, "swept", False)) and not filtered
         return replace(self, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
+
+
+def auto_solver(options: CecOptions) -> str:
+    """The solver ``solver=auto`` stands for with these options: the real-time iteration
+    where it applies, else FATROP (IPOPT with the Gauss-Newton Hessian).
+
+    The real-time iteration (6 QPs a step at most) tracked as FATROP's full solve on the
+    default scenario (seeds 0-19, noisy: 44.79 against 44.79 on the kinematic plant, 51.46
+    against 51.45 on MuJoCo) at 0.4x its median step (0.34 against 0.79 ms; 0.94 against
+    2.06 on MuJoCo, two runs at once on 2 cores), and within 0.2-2.6 % of it on the
+    regression and held-out sets (seeds 0-4: kinematic 40.11 against 39.89 and 33.79
+    against 33.71; MuJoCo 48.05 against 46.81 and 64.87 against 63.69), with as many runs
+    touching (kinematic none and 6 of 150 either way; MuJoCo 1 either way and 20 against
+    19), measured.
+    Before it, FATROP was chosen over qrqp's SQP, whose QPs failed often near obstacles
+    on the identified model, and over IPOPT (16.5 ms a step against FATROP's 3.8
+    compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic plant FATROP
+    tracked the held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1)."""
+    if options.hessian == "gauss-newton":
+        return "ipopt"  # the Lagrangian-free Hessian of a full solve: IPOPT's option
+    if options.hessian == "exact" or options.cost_to_go == "gpi" or not options.warm_start:
+        return "fatrop"  # what the iteration cannot take (see CecOptions._check_solver)
+    return "rti"

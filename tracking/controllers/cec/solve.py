@@ -17,7 +17,7 @@ import numpy as np
 
 from tracking.controllers.cec import compiled
 from tracking.controllers.cec.cost_to_go import value_table_for
-from tracking.controllers.cec.options import CecOptions
+from tracking.controllers.cec.options import CecOptions, auto_solver
 from tracking.controllers.cec.problem import CecProblem
 from tracking.controllers.cec.rti import RealTimeIteration
 from tracking.controllers.cec.stagewise import (
@@ -65,14 +65,7 @@ class CecSolvers:
         self.cold_solver: ca.Function | None = None  # the primary from a cold start
         self.solver_name = options.solver
         if options.solver == "auto":
-            # FATROP on the stage-ordered NLP on both plants. On the identified model
-            # qrqp's QPs failed often near obstacles and IPOPT cost 16.5 ms a step against
-            # FATROP's 3.8 compiled (tracking 53.1 against 53.9, noisy seeds 0-4; held-out
-            # median ratio 1.00, MuJoCo). On the kinematic plant FATROP tracked the
-            # held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1, no rescue
-            # against 364) and 30 small obstacles with a third of its position RMSE, at a
-            # median step 1.2x SQP's (measured). Gauss-Newton's Hessian needs IPOPT.
-            self.solver_name = "ipopt" if options.hessian == "gauss-newton" else "fatrop"
+            self.solver_name = auto_solver(options)
         # Gauss-Newton (the cost's curvature alone) is cheaper per iteration on the RK4
         # model (5.1 against 9.6 ms a step with IPOPT in MuJoCo) but failed a step and
         # tracked worse on one seed in three (measured): the default stays exact.
