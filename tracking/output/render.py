@@ -27,6 +27,7 @@ import numpy as np
 from tracking.core.errors import OptionError
 from tracking.core.files import publish, temp_beside
 from tracking.output.background import BackgroundVideo
+from tracking.output.encoder import ThreadedWriter
 from tracking.output.floor import PlainFloor
 from tracking.output.overlay import DepthRenderer, FloorLines, Line
 from tracking.output.polyline import _LINE_TOL, _LINE_Z, Trail, simplify
@@ -164,14 +165,14 @@ class VideoRecorder:
         import imageio.v2 as imageio
 
         self._tmp = temp_beside(self.path, ".mp4")
-        self._writer = imageio.get_writer(
+        self._writer = ThreadedWriter(imageio.get_writer(
             str(self._tmp), format="FFMPEG", mode="I", fps=self.options.fps, codec="libx264",
             quality=self.options.quality, pixelformat="yuv420p", macro_block_size=2,
             ffmpeg_log_level="error",
             # x264's veryfast preset: 0.63x the encoder's time of its default at about the
             # same size (403 against 386 kB for 450 frames of a run), measured
             output_params=["-preset", "veryfast"],
-        )
+        ))
 
     def frame(self, data: mujoco.MjData, t: float) -> np.ndarray:
         """Render ``data`` (its kinematics up to date) as the frame at time ``t`` [s],
