@@ -157,20 +157,22 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
         np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
 
 
-def test_both_plants_solve_with_the_real_time_iteration_by_default_else_with_fatrop():
-    """solver=auto is the real-time iteration on both plants; FATROP where the iteration
-    does not apply (an exact Hessian, no warm start, GPI's value as the terminal cost),
-    IPOPT with the Gauss-Newton Hessian; FATROP refuses that Hessian."""
+def test_the_kinematic_plant_solves_with_the_real_time_iteration_and_mujoco_with_fatrop():
+    """solver=auto is the real-time iteration on the report's plant and FATROP on MuJoCo's
+    identified model, and FATROP where the iteration does not apply (an exact Hessian, no
+    warm start, GPI's value as the terminal cost); IPOPT with the Gauss-Newton Hessian;
+    FATROP refuses that Hessian."""
     scenario = load_scenario("lissajous")
-    for model in (MODEL, EulerModel()):
-        for options, solver in ((CecOptions(horizon=4), "rti"),
+    for model, default in ((MODEL, "fatrop"), (EulerModel(), "rti")):
+        for options, solver in ((CecOptions(horizon=4), default),
                                 (CecOptions(horizon=4, hessian="exact"), "fatrop"),
                                 (CecOptions(horizon=4, warm_start=False), "fatrop"),
                                 (CecOptions(horizon=4, hessian="gauss-newton"), "ipopt")):
             ctrl = CecController(options)
             ctrl.reset(scenario, model)
-            assert ctrl.info()["solver"] == solver, options
+            assert ctrl.info()["solver"] == solver, (model, options)
     assert auto_solver(CecOptions(cost_to_go="gpi")) == "fatrop"
+    assert auto_solver(CecOptions()) == "rti" and auto_solver(CecOptions(), MODEL) == "fatrop"
     with pytest.raises(OptionError, match="hessian"):
         CecOptions(solver="fatrop", hessian="gauss-newton")
 

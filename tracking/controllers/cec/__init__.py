@@ -22,16 +22,16 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``rti`` on both plants, where it applies
-(:func:`.options.auto_solver`: ``fatrop`` with an exact Hessian, ``cost_to_go=gpi`` or no warm
-start; ``ipopt`` with a Gauss-Newton Hessian): it tracked as FATROP's full solve on the
-default scenario and within 0.2-2.6 % of it on the regression and held-out sets, at
-0.4x its step. ``hessian``: exact (``auto`` for the full solves), or ``gauss-newton``
-(the cost's own curvature: cheaper per iteration on the RK4 model, less robust; not with
-FATROP). ``sqp`` — CasADi
-``sqpmethod`` with the ``qrqp`` active-set QP solver, exact Hessian convexified by
-eigenvalue clipping; ``fatrop`` — the same NLP in its stage order (:mod:`.stagewise`) solved
-by FATROP; ``ipopt`` — the report's solver on the same NLP; ``rti`` — a real-time iteration
+Solvers (``solver``): ``auto`` (default) is ``rti`` on the kinematic plant and ``fatrop``
+on MuJoCo (:func:`.options.auto_solver`; ``fatrop`` also with an exact Hessian,
+``cost_to_go=gpi`` or no warm start, ``ipopt`` with a Gauss-Newton Hessian): on the
+kinematic plant the iteration tracked as FATROP's full solve over the sets, with no more
+runs touching, on MuJoCo 1.9-2.6 % worse and with more runs touching under the sampled
+filter, at 0.3-0.44x its step. ``hessian``: exact (``auto`` for the full solves), or
+``gauss-newton`` (the cost's own curvature: cheaper per iteration on the RK4 model, less
+robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp`` active-set QP
+solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the same NLP in its
+stage order (:mod:`.stagewise`) solved by FATROP; ``ipopt`` — the report's solver on the same NLP; ``rti`` — a real-time iteration
 (:mod:`.rti`): a few Gauss-Newton QPs a step on the NLP with the errors rolled out from the
 controls, one compiled function per QP with DAQP inside, FATROP's full solve where a QP
 fails. All start from the previous solution shifted by one step. Every call checks the

@@ -41,7 +41,7 @@ class CecOptions:
     # moves continuously (MuJoCo) without a safety filter, else MARGIN_STEPPED.
     margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    # auto: rti where it applies, else fatrop (auto_solver below; the package docstring)
+    # auto: rti on the kinematic plant, fatrop on MuJoCo (auto_solver below)
     solver: Literal["auto", "sqp", "ipopt", "fatrop", "rti"] = "auto"
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
     # model, less robust).
@@ -205,24 +205,28 @@ class CecOptions:
         return replace(self, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
 
 
-def auto_solver(options: CecOptions) -> str:
-    """The solver ``solver=auto`` stands for with these options: the real-time iteration
-    where it applies, else FATROP (IPOPT with the Gauss-Newton Hessian).
+def auto_solver(options: CecOptions, model: Any = None) -> str:
+    """The solver ``solver=auto`` stands for with these options and the prediction
+    ``model`` (None: the report's plant): the real-time iteration where it applies on a
+    plant judged at its samples (the kinematic one), FATROP on one that moves continuously
+    (``model.swept``, MuJoCo) and where the iteration does not apply; IPOPT with the
+    Gauss-Newton Hessian.
 
-    The real-time iteration (6 QPs a step at most) tracked as FATROP's full solve on the
-    default scenario (seeds 0-19, noisy: 44.79 against 44.79 on the kinematic plant, 51.46
-    against 51.45 on MuJoCo) at 0.4x its median step (0.34 against 0.79 ms; 0.94 against
-    2.06 on MuJoCo, two runs at once on 2 cores), and within 0.2-2.6 % of it on the
-    regression and held-out sets (seeds 0-4: kinematic 40.11 against 39.89 and 33.79
-    against 33.71; MuJoCo 48.05 against 46.81 and 64.87 against 63.69), with as many runs
-    touching (kinematic none and 6 of 150 either way; MuJoCo 1 either way and 20 against
-    19), measured.
-    Before it, FATROP was chosen over qrqp's SQP, whose QPs failed often near obstacles
-    on the identified model, and over IPOPT (16.5 ms a step against FATROP's 3.8
-    compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic plant FATROP
-    tracked the held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1)."""
+    The real-time iteration (6 QPs a step at most) against FATROP's full solve, seeds 0-4,
+    measured. Kinematic: the regression set 40.1 against 39.9 and the held-out set 33.8
+    against 33.7, the default scenario (seeds 0-19) 44.79 against 44.79, with no more runs
+    touching under any filter (the regression set: none against 1 under the sampled filter),
+    at 0.44x the median step (0.65 against 1.46 ms, the safety bench). MuJoCo: the
+    regression set 48.1 against 46.8, the held-out set 64.9 against 63.7, and under the
+    sampled filter 5 runs of 150 touching against 1 (31 contact steps against 2; gen-11-012,
+    where the iteration stops at its QP limit in two steps of three, tracked 40 % worse
+    under it), so FATROP stays there; `cec.solver=rti` is 0.3x its median step (1.2 against
+    4.2 ms). Before it, FATROP was chosen over qrqp's SQP, whose QPs failed often near
+    obstacles on the identified model, and over IPOPT (16.5 ms a step against FATROP's 3.8
+    compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic plant FATROP tracked
+    the held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1)."""
     if options.hessian == "gauss-newton":
         return "ipopt"  # the Lagrangian-free Hessian of a full solve: IPOPT's option
     if options.hessian == "exact" or options.cost_to_go == "gpi" or not options.warm_start:
         return "fatrop"  # what the iteration cannot take (see CecOptions._check_solver)
-    return "rti"
+    return "fatrop" if getattr(model, "swept", False) else "rti"

@@ -65,7 +65,7 @@ class CecSolvers:
         self.cold_solver: ca.Function | None = None  # the primary from a cold start
         self.solver_name = options.solver
         if options.solver == "auto":
-            self.solver_name = auto_solver(options)
+            self.solver_name = auto_solver(options, pb.model)
         # Gauss-Newton (the cost's curvature alone) is cheaper per iteration on the RK4
         # model (5.1 against 9.6 ms a step with IPOPT in MuJoCo) but failed a step and
         # tracked worse on one seed in three (measured): the default stays exact.
