@@ -22,8 +22,8 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``rti`` on the kinematic plant and ``fatrop``
-on MuJoCo (:func:`.options.auto_solver`; ``fatrop`` also with an exact Hessian,
+Solvers (``solver``): ``auto`` (default) is ``rti`` on the kinematic plant and ``fatrop`` on
+MuJoCo (:func:`.options.auto_solver`; ``fatrop`` also with an exact Hessian,
 ``cost_to_go=gpi`` or no warm start, ``ipopt`` with a Gauss-Newton Hessian): on the
 kinematic plant the iteration tracked as FATROP's full solve over the sets, with no more
 runs touching, on MuJoCo 1.9-2.6 % worse and with more runs touching under the sampled
@@ -31,16 +31,16 @@ filter, at 0.3-0.44x its step. ``hessian``: exact (``auto`` for the full solves)
 ``gauss-newton`` (the cost's own curvature: cheaper per iteration on the RK4 model, less
 robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp`` active-set QP
 solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the same NLP in its
-stage order (:mod:`.stagewise`) solved by FATROP; ``ipopt`` — the report's solver on the same NLP; ``rti`` — a real-time iteration
-(:mod:`.rti`): a few Gauss-Newton QPs a step on the NLP with the errors rolled out from the
-controls, one compiled function per QP with DAQP inside, FATROP's full solve where a QP
-fails. All start from the previous solution shifted by one step. Every call checks the
-solver's status. An iterate that stopped early (iteration limit, tiny step) but satisfies
-every constraint to ``feasibility_tol`` is used and counted as inexact; anything else fails,
-and the step is retried: from a cold start, then (``rescue``) with IPOPT from a cold start,
-which also makes the very first step. If all fail, the controller applies its previous plan
-shifted by one step (a stop when it has none), counts it in ``solver_failures``, and never
-returns a NaN or an out-of-range control.
+stage order (:mod:`.stagewise`) solved by FATROP; ``ipopt`` — the report's solver on the
+same NLP; ``rti`` — a real-time iteration (:mod:`.rti`): a few Gauss-Newton QPs a step on
+the NLP with the errors rolled out from the controls, one compiled function per QP with DAQP
+inside, FATROP's full solve where a QP fails. All start from the previous solution shifted
+by one step. Every call checks the solver's status. An iterate that stopped early (iteration
+limit, tiny step) but satisfies every constraint to ``feasibility_tol`` is used and counted
+as inexact; anything else fails, and the step is retried: from a cold start, then
+(``rescue``) with IPOPT from a cold start, which also makes the very first step. If all
+fail, the controller applies its previous plan shifted by one step (a stop when it has
+none), counts it in ``solver_failures``, and never returns a NaN or an out-of-range control.
 
 The package, in the order a step uses it: :mod:`.options` (``CecOptions``), :mod:`.problem`
 (the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy: solver choice, warm
