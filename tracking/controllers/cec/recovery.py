@@ -89,9 +89,12 @@ class Recovery:
         pb, solving = self.problem, self.solving
         best, best_f = result, pb.objective(result[0], p)
         inside = self.scenario.arena.clearance(state[:2], self.policy.margin_pad) < 0.0
+        # From each guess the step's own solver: the real-time iteration's few QPs where
+        # it is the solver, else a full solve from a cold start.
+        cold = solving.solvers.rti is None
         for U in self.escape_guesses(state):
             w0 = solving.guess(e0, ref, p, u_prev, U)
-            cand = solving.attempt(w0, *solving.zeros(), p=p, cold=True) if inside else None
+            cand = solving.attempt(w0, *solving.zeros(), p=p, cold=cold) if inside else None
             # A guess is a feasible plan of the NLP itself (the model's rollout, slacks
             # that satisfy every constraint): when the solver stops short from it (seen:
             # the iteration limit on every escape of a parked MuJoCo run), it is kept.
