@@ -1,7 +1,8 @@
-"""Measure CEC's real-time iteration (``cec.solver=rti``, the default) beside FATROP's full
-solve on the default scenario, both plants: noise off (seed 0), then noisy seeds 0-4, the variants
-interleaved run by run in one process (scripts/cec_codegen_table.py's measurement). Prints
-one line per run and the README's table as Markdown.
+"""Measure CEC's real-time iteration (``cec.solver=rti``, the default on the kinematic
+plant) beside FATROP's full solve (the MuJoCo default) on the default scenario, both plants:
+noise off (seed 0), then noisy seeds 0-4, the variants interleaved run by run in one
+process (scripts/cec_codegen_table.py's measurement). Prints one line per run and the
+README's table as Markdown.
 
     python scripts/cec_rti_table.py [--seeds 5] [--json PATH]
 """
