@@ -174,6 +174,18 @@ class Geodesic:
         start = self.cell(p)
         if not np.isfinite(dist[start]):
             return None
+        straight = float(np.linalg.norm(r - p))
+        own = float(np.linalg.norm(self.points.reshape(-1, 2)[start] - p))
+        if angle >= 180.0 and own >= 1e-9:
+            # Any node w on the way: |w − p| is at most p's way to its cell plus the cells'
+            # way to w (edges weighted by length), so the detour is at most this bound; below
+            # the threshold (with room for float32 distances) the walk below ends in None,
+            # its turn check passing for every w but one exactly behind p. p off every free
+            # node (its nearest free cell is one), the walk never steps past a node p sits on.
+            bound = (own + float(dist[start])
+                     + float(np.linalg.norm(r - self.points.reshape(-1, 2)[src])))
+            if bound + 1e-4 < (1.0 + detour) * straight + self.h:
+                return None
         path = [start]
         while path[-1] != src and len(path) <= dist.size:
             path.append(int(pred[path[-1]]))
@@ -188,7 +200,6 @@ class Geodesic:
             if leg < 1e-9:
                 return None
         rest = float(dist[path[k]]) + float(np.linalg.norm(r - nodes[-1]))
-        straight = float(np.linalg.norm(r - p))
         turn = float(np.dot(w - p, r - p)) / max(leg * straight, 1e-12)
         if (leg + rest < (1.0 + detour) * straight + self.h
                 and turn > np.cos(np.radians(angle))):
