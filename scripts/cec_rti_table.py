@@ -1,8 +1,9 @@
-"""Measure CEC's real-time iteration (``cec.solver=rti``, the default on the kinematic
-plant) beside FATROP's full solve (the MuJoCo default) on the default scenario, both plants:
-noise off (seed 0), then noisy seeds 0-4, the variants interleaved run by run in one
-process (scripts/cec_codegen_table.py's measurement). Prints one line per run and the
-README's table as Markdown.
+"""Measure CEC's real-time iteration (``cec.solver=rti``, the default: on MuJoCo with
+FATROP's full solve on the steps near an obstacle or wall) beside FATROP's full solve on
+the default scenario, both plants: noise off (seed 0), then noisy seeds 0-4, the variants
+interleaved run by run in one process (scripts/cec_codegen_table.py's measurement). On
+MuJoCo the iteration alone (``rti_full_near=off``) is measured too. Prints one line per
+run and the README's table as Markdown.
 
     python scripts/cec_rti_table.py [--seeds 5] [--json PATH]
 """
@@ -14,11 +15,15 @@ import argparse
 from cec_codegen_table import measure, report
 
 VARIANTS = {
-    plant: [{"solver": "fatrop", "codegen": "auto"},
-            {"solver": "rti", "codegen": "auto", "rti_iterations": 1},
-            {"solver": "rti", "codegen": "auto", "rti_iterations": 3},
-            {"solver": "rti", "codegen": "auto"}]
-    for plant in ("kinematic", "mujoco")
+    "kinematic": [{"solver": "fatrop", "codegen": "auto"},
+                  {"solver": "rti", "codegen": "auto", "rti_iterations": 1},
+                  {"solver": "rti", "codegen": "auto", "rti_iterations": 3},
+                  {"solver": "rti", "codegen": "auto"}],
+    "mujoco": [{"solver": "fatrop", "codegen": "auto"},
+               {"solver": "rti", "codegen": "auto", "rti_iterations": 3,
+                "rti_full_near": "off"},
+               {"solver": "rti", "codegen": "auto", "rti_full_near": "off"},
+               {"solver": "rti", "codegen": "auto"}],
 }
 
 

@@ -74,10 +74,10 @@ def record_solver_inputs():
         ctrl.reset(scenario, model)
         calls, original = [], ctrl.solvers.call
 
-        def call(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
+        def call(w0, p, lam_x0, lam_g0, rescue=False, cold=False, full=False):
             calls.append((np.array(w0), np.array(p), np.array(lam_x0), np.array(lam_g0),
                           rescue))
-            return original(w0, p, lam_x0, lam_g0, rescue, cold)
+            return original(w0, p, lam_x0, lam_g0, rescue, cold, full)
 
         ctrl.solvers.call = call
         sim = make_simulator("kinematic", scenario, noise=True)

@@ -619,9 +619,9 @@ def test_with_the_real_time_iteration_the_escape_iterates_from_its_guesses(write
     solvers, calls = ctrl.solvers, []
     original = solvers.call
 
-    def call(w0, p, lam_x0, lam_g0, rescue=False, cold=False):
+    def call(w0, p, lam_x0, lam_g0, rescue=False, cold=False, full=False):
         calls.append(cold)
-        return original(w0, p, lam_x0, lam_g0, rescue, cold)
+        return original(w0, p, lam_x0, lam_g0, rescue, cold, full)
 
     monkeypatch.setattr(solvers, "call", call)
     sim = KinematicSimulator(sc, noise=True)

@@ -157,24 +157,57 @@ def test_scenarios_of_one_shape_share_a_compiled_library_and_keep_their_numbers(
         np.testing.assert_allclose(a[1], slow.problem.constraints(b[0], p), atol=1e-8)
 
 
-def test_the_kinematic_plant_solves_with_the_real_time_iteration_and_mujoco_with_fatrop():
-    """solver=auto is the real-time iteration on the report's plant and FATROP on MuJoCo's
-    identified model, and FATROP where the iteration does not apply (an exact Hessian, no
-    warm start, GPI's value as the terminal cost); IPOPT with the Gauss-Newton Hessian;
-    FATROP refuses that Hessian."""
+def test_the_default_solver_is_the_real_time_iteration_with_fatrop_near_obstacles_on_mujoco():
+    """solver=auto is the real-time iteration on both plants, with FATROP's full solve
+    near obstacles on MuJoCo's identified model only (rti_full_near, by plant unless set);
+    FATROP where the iteration does not apply (an exact Hessian, no warm start, GPI's
+    value as the terminal cost); IPOPT with the Gauss-Newton Hessian; FATROP refuses that
+    Hessian."""
     scenario = load_scenario("lissajous")
-    for model, default in ((MODEL, "fatrop"), (EulerModel(), "rti")):
-        for options, solver in ((CecOptions(horizon=4), default),
+    for model, near in ((MODEL, "on"), (EulerModel(), "off")):
+        for options, solver in ((CecOptions(horizon=4), "rti"),
                                 (CecOptions(horizon=4, hessian="exact"), "fatrop"),
                                 (CecOptions(horizon=4, warm_start=False), "fatrop"),
                                 (CecOptions(horizon=4, hessian="gauss-newton"), "ipopt")):
             ctrl = CecController(options)
             ctrl.reset(scenario, model)
             assert ctrl.info()["solver"] == solver, (model, options)
+            assert ctrl.options.rti_full_near == near
+        ctrl = CecController(CecOptions(horizon=4, rti_full_near="off"))
+        ctrl.reset(scenario, model)
+        assert ctrl.options.rti_full_near == "off"
     assert auto_solver(CecOptions(cost_to_go="gpi")) == "fatrop"
-    assert auto_solver(CecOptions()) == "rti" and auto_solver(CecOptions(), MODEL) == "fatrop"
+    assert auto_solver(CecOptions()) == "rti"
     with pytest.raises(OptionError, match="hessian"):
         CecOptions(solver="fatrop", hessian="gauss-newton")
+    with pytest.raises(OptionError, match="rti_full_near"):
+        CecOptions(rti_full_near="near")
+    with pytest.raises(OptionError, match="rti_near"):
+        CecOptions(rti_near=-0.1)
+
+
+def test_near_an_obstacle_fatrop_solves_the_step_in_place_of_the_iteration_on_mujoco():
+    """On MuJoCo the steps whose last plan comes within the clearance (footprint, margin
+    and band, plus rti_near) are FATROP's full solves, the others the iteration's: a run of
+    the default scenario, which passes both obstacles, has both kinds; with the switch off
+    there is none, and a larger rti_near hands FATROP more steps."""
+    from tracking.experiments.run import run
+    from tracking.plants import make_simulator, plant_scenario
+
+    scenario = plant_scenario("mujoco", load_scenario("lissajous", {"time.duration": 40}))
+    counts = {}
+    for extra in ({}, {"rti_full_near": "off"}, {"rti_near": 0.3}):
+        ctrl = CecController(CecOptions(**extra))
+        result = run(scenario, make_simulator("mujoco", scenario, noise=True), ctrl, seed=0)
+        info = ctrl.info()
+        assert info["solver"] == "rti" and result.metrics["collisions"] == 0
+        counts[tuple(extra)] = info["full_steps"]
+        # FATROP's steps are counted as its statuses, beside the iteration's
+        fatrop = sum(n for s, n in info["statuses"].items() if s.startswith(("Solve", "Max")))
+        assert fatrop >= info["full_steps"]
+    assert 0 < counts[()] < scenario.steps / 2
+    assert counts[("rti_full_near",)] == 0
+    assert counts[("rti_near",)] > counts[()]
 
 
 def test_fatrop_retries_a_failed_warm_solve_with_its_default_barrier():

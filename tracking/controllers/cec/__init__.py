@@ -43,8 +43,9 @@ fail, the controller applies its previous plan shifted by one step (a stop when 
 none), counts it in ``solver_failures``, and never returns a NaN or an out-of-range control.
 
 The package, in the order a step uses it: :mod:`.options` (``CecOptions``), :mod:`.problem`
-(the NLP builder, ``CecProblem``), :mod:`.solve` (the solve policy: solver choice, warm
-start, retries, rescue, fallback), :mod:`.recovery` (the escape, the veto and the
+(the NLP builder, ``CecProblem``), :mod:`.solvers` (the solvers, built and compiled:
+``CecSolvers``), :mod:`.solve` (the solve policy: which solver a step, warm start,
+retries, rescue, fallback), :mod:`.recovery` (the escape, the veto and the
 stop-and-turn) and :mod:`.controller` (``CecController``); :mod:`.guidance` (the geodesic
 cost-to-go, the default ``cost_to_go``) and :mod:`.cost_to_go` (GPI's value as the terminal
 cost, an option); :mod:`.stagewise` orders the NLP stage by stage for FATROP; :mod:`.rti` is
@@ -56,7 +57,8 @@ iteration's: ~30 s once per new problem shape on MuJoCo, ~2 s on the Euler step)
 from tracking.controllers.cec.controller import CecController
 from tracking.controllers.cec.options import HESSIANS, MAX_HORIZON, SOLVERS, CecOptions
 from tracking.controllers.cec.problem import CecProblem
-from tracking.controllers.cec.solve import CecSolvers, SolvePolicy, build_solvers
+from tracking.controllers.cec.solve import SolvePolicy
+from tracking.controllers.cec.solvers import CecSolvers, build_solvers
 
 __all__ = ["HESSIANS", "MAX_HORIZON", "SOLVERS", "CecController", "CecOptions", "CecProblem",
            "CecSolvers", "SolvePolicy", "build_solvers"]

@@ -11,7 +11,8 @@ from tracking.controllers.base import Controller
 from tracking.controllers.cec.guidance import geodesic_for
 from tracking.controllers.cec.options import CecOptions
 from tracking.controllers.cec.recovery import Recovery
-from tracking.controllers.cec.solve import SolvePolicy, build_solvers
+from tracking.controllers.cec.solve import SolvePolicy
+from tracking.controllers.cec.solvers import build_solvers
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import error_state, wrap_angle
 from tracking.problem.scenario import Scenario

@@ -13,6 +13,7 @@ from tracking.core.errors import OptionError
 SOLVERS = ("auto", "sqp", "ipopt", "fatrop", "rti")
 HESSIANS = ("auto", "exact", "gauss-newton")
 CODEGENS = ("auto", "on", "off")
+ON_OFF_AUTO = ("auto", "on", "off")
 COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
 MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 # cec.margin=-1 by plant (seeds 0-4, noise on, filter off, measured). The report's plant:
@@ -41,7 +42,7 @@ class CecOptions:
     # moves continuously (MuJoCo) without a safety filter, else MARGIN_STEPPED.
     margin: float = -1.0
     slack_penalty: float = 1e4  # ρ, cost per metre of constraint violation (exact L1)
-    # auto: rti on the kinematic plant, fatrop on MuJoCo (auto_solver below)
+    # auto: rti (on MuJoCo with FATROP near obstacles), else fatrop (auto_solver below)
     solver: Literal["auto", "sqp", "ipopt", "fatrop", "rti"] = "auto"
     # The Hessian: exact (auto), or the cost's alone (gauss-newton: cheaper on an RK4
     # model, less robust).
@@ -62,6 +63,13 @@ class CecOptions:
     # from its iterate (0: never; 0.05 on the six scenarios where RTI lost most: 49.2
     # against 50.8 without, FATROP 46.2, for a median step 1.4x).
     rti_fallback: float = 0.0
+    # ... and where it matters, FATROP's full solve in place of the iteration: on a step
+    # whose last plan (or the robot) comes within rti_near [m] of an obstacle's or wall's
+    # clearance (footprint, margin and the tightening band). auto: on a plant that moves
+    # continuously (MuJoCo: see auto_solver), off on the kinematic plant (the iteration
+    # alone tracks there as FATROP does).
+    rti_full_near: Literal["auto", "on", "off"] = "auto"
+    rti_near: float = 0.0
     tol: float = 1e-4  # optimality tolerance (SQP: primal and dual; IPOPT: tol)
     feasibility_tol: float = 1e-6  # largest constraint violation of a usable early stop
     constrain_final: bool = False  # also constrain the final predicted position p_T
@@ -190,43 +198,57 @@ class CecOptions:
             raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
         if not (np.isfinite(self.rti_tol) and self.rti_tol > 0):
             raise OptionError("rti_tol", f"must be a finite number > 0, got {self.rti_tol}")
+        if self.rti_full_near not in ON_OFF_AUTO:
+            raise OptionError("rti_full_near", f"must be one of {', '.join(ON_OFF_AUTO)}, "
+                              f"got {self.rti_full_near!r}")
+        if not (np.isfinite(self.rti_near) and self.rti_near >= 0):
+            raise OptionError("rti_near", f"must be a finite number >= 0 [m], "
+                              f"got {self.rti_near}")
         if not (np.isfinite(self.rti_fallback) and self.rti_fallback >= 0):
             raise OptionError("rti_fallback", f"must be a finite number >= 0, "
                               f"got {self.rti_fallback}")
 
     def for_plant(self, model: Any = None, filtered: bool = False) -> CecOptions:
-        """These options with ``margin = -1`` resolved for the plant whose prediction
-        ``model`` CEC plans with (None: the report's plant): ``MARGIN_SWEPT`` where the model
-        moves continuously (``model.swept``, MuJoCo) and no safety filter is around CEC
-        (``filtered``), else ``MARGIN_STEPPED``."""
+        """These options with ``margin = -1`` and ``rti_full_near = auto`` resolved for the
+        plant whose prediction ``model`` CEC plans with (None: the report's plant):
+        ``MARGIN_SWEPT`` where the model moves continuously (``model.swept``, MuJoCo) and no
+        safety filter is around CEC (``filtered``), else ``MARGIN_STEPPED``; FATROP's full
+        solve near obstacles on where the model moves continuously, else off."""
+        moving = bool(getattr(model, "swept", False))
+        near = self.rti_full_near
+        resolved = replace(self, rti_full_near=("on" if moving else "off") if near == "auto"
+                           else near)
         if self.margin >= 0:
-            return self
-        swept = bool(getattr(model, "swept", False)) and not filtered
-        return replace(self, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
+            return resolved
+        swept = moving and not filtered
+        return replace(resolved, margin=MARGIN_SWEPT if swept else MARGIN_STEPPED)
 
 
-def auto_solver(options: CecOptions, model: Any = None) -> str:
-    """The solver ``solver=auto`` stands for with these options and the prediction
-    ``model`` (None: the report's plant): the real-time iteration where it applies on a
-    plant judged at its samples (the kinematic one), FATROP on one that moves continuously
-    (``model.swept``, MuJoCo) and where the iteration does not apply; IPOPT with the
-    Gauss-Newton Hessian.
+def auto_solver(options: CecOptions) -> str:
+    """The solver ``solver=auto`` stands for with these options: the real-time iteration
+    where it applies (on a plant that moves continuously, MuJoCo, with FATROP's full solve
+    on the steps near an obstacle or wall: ``rti_full_near``), FATROP where it does not;
+    IPOPT with the Gauss-Newton Hessian.
 
     The real-time iteration (6 QPs a step at most) against FATROP's full solve, seeds 0-4,
     measured. Kinematic: the regression set 40.1 against 39.9 and the held-out set 33.8
     against 33.7, the default scenario (seeds 0-19) 44.79 against 44.79, with no more runs
     touching under any filter (the regression set: none against 1 under the sampled filter),
-    at 0.44x the median step (0.65 against 1.46 ms, the safety bench). MuJoCo: the
-    regression set 48.1 against 46.8, the held-out set 64.9 against 63.7, and under the
-    sampled filter 5 runs of 150 touching against 1 (31 contact steps against 2; gen-11-012,
-    where the iteration stops at its QP limit in two steps of three, tracked 40 % worse
-    under it), so FATROP stays there; `cec.solver=rti` is 0.3x its median step (1.2 against
-    4.2 ms). Before it, FATROP was chosen over qrqp's SQP, whose QPs failed often near
-    obstacles on the identified model, and over IPOPT (16.5 ms a step against FATROP's 3.8
-    compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic plant FATROP tracked
-    the held-out set 19 % better than SQP (33.3 against 41.1, seeds 0-1)."""
+    at 0.44x the median step (0.65 against 1.46 ms, the safety bench). MuJoCo, the
+    iteration alone: the regression set 48.1 against 46.8, the held-out set 64.9 against
+    63.7, and under the sampled filter 5 runs of 150 touching against 1 (31 contact steps
+    against 2; gen-11-012, a 0.5 s period where it stops at its QP limit in two steps of
+    three, tracked 40 % worse under it). With FATROP's full solve on the steps whose last
+    plan comes within the clearance (``rti_near`` 0): the regression set 47.5 (1 run
+    touching), the held-out set 63.1 (18 runs of 150 against 19), and under the sampled
+    filter 4 runs of 300 touching against FATROP's 4 (seeds 0-9; 51.6 against 51.2), at
+    about half FATROP's median step. Before it, FATROP was chosen over qrqp's SQP, whose
+    QPs failed often near obstacles on the identified model, and over IPOPT (16.5 ms a step
+    against FATROP's 3.8 compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic
+    plant FATROP tracked the held-out set 19 % better than SQP (33.3 against 41.1, seeds
+    0-1)."""
     if options.hessian == "gauss-newton":
         return "ipopt"  # the Lagrangian-free Hessian of a full solve: IPOPT's option
     if options.hessian == "exact" or options.cost_to_go == "gpi" or not options.warm_start:
         return "fatrop"  # what the iteration cannot take (see CecOptions._check_solver)
-    return "fatrop" if getattr(model, "swept", False) else "rti"
+    return "rti"
