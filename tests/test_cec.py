@@ -237,6 +237,8 @@ def test_report_method_and_project_cec_agree_on_the_first_control(scenario):
     ("cec.chance_eps=0.7", "cec.chance_eps: must be in [0, 0.5)"),
     ("cec.chance_stages=0", "cec.chance_stages: must be >= 1"),
     ("cec.escape_margin=-0.5", "cec.escape_margin: must be >= 0 [m], or -1"),
+    ("cec.rti_full_near=maybe", "cec.rti_full_near: must be one of auto, on, off"),
+    ("cec.rti_near=-1", "cec.rti_near: must be a finite number >= 0 [m]"),
 ])
 def test_bad_option_exits_2_with_one_clear_line(capsys, setting, words):
     code = main(["run", "--controller", "cec", "--no-noise", "--set", setting])
