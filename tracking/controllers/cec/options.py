@@ -240,9 +240,10 @@ def auto_solver(options: CecOptions) -> str:
     against 2; gen-11-012, a 0.5 s period where it stops at its QP limit in two steps of
     three, tracked 40 % worse under it). With FATROP's full solve on the steps whose last
     plan comes within the clearance (``rti_near`` 0): the regression set 47.5 (1 run
-    touching), the held-out set 63.1 (18 runs of 150 against 19), and under the sampled
-    filter 4 runs of 300 touching against FATROP's 4 (seeds 0-9; 51.6 against 51.2), at
-    about half FATROP's median step. Before it, FATROP was chosen over qrqp's SQP, whose
+    touching), the held-out set 63.1 (18 runs of 150 against 19; on another machine 64.4
+    against FATROP's 63.6 and the iteration alone's 66.5), and under the sampled filter 4
+    runs of 300 touching against FATROP's 4 (seeds 0-9; 51.6 against 51.2), at about half
+    FATROP's median step. Before it, FATROP was chosen over qrqp's SQP, whose
     QPs failed often near obstacles on the identified model, and over IPOPT (16.5 ms a step
     against FATROP's 3.8 compiled on MuJoCo, tracking 53.1 against 53.9); on the kinematic
     plant FATROP tracked the held-out set 19 % better than SQP (33.3 against 41.1, seeds
