@@ -20,8 +20,6 @@ from tracking.problem.scenario import Scenario
 _EARLY_STOPS = {"Maximum_Iterations_Exceeded", "Search_Direction_Becomes_Too_Small",
                 "Solved_To_Acceptable_Level"}
 
-
-
 Result = tuple[np.ndarray, np.ndarray, np.ndarray]  # (w, lam_x, lam_g)
 
 
