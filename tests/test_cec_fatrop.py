@@ -186,7 +186,8 @@ def test_the_default_solver_is_the_real_time_iteration_with_fatrop_near_obstacle
         CecOptions(rti_near=-0.1)
 
 
-def test_near_an_obstacle_fatrop_solves_the_step_in_place_of_the_iteration_on_mujoco():
+def test_near_an_obstacle_fatrop_solves_the_step_in_place_of_the_iteration_on_mujoco(
+        monkeypatch):
     """On MuJoCo the steps whose last plan comes within the clearance (footprint, margin
     and band, plus rti_near) are FATROP's full solves, the others the iteration's: a run of
     the default scenario, which passes both obstacles, has both kinds; with the switch off
@@ -195,16 +196,24 @@ def test_near_an_obstacle_fatrop_solves_the_step_in_place_of_the_iteration_on_mu
     from tracking.plants import make_simulator, plant_scenario
 
     scenario = plant_scenario("mujoco", load_scenario("lissajous", {"time.duration": 40}))
+    original, full_calls = CecSolvers.call, []
+
+    def call(self, w0, p, lam_x0, lam_g0, rescue=False, cold=False, full=False):
+        out = original(self, w0, p, lam_x0, lam_g0, rescue, cold, full)
+        if full:  # FATROP's solve, not the iteration's
+            full_calls.append(self.last_solver is self.cold_solver)
+        return out
+
+    monkeypatch.setattr(CecSolvers, "call", call)
     counts = {}
     for extra in ({}, {"rti_full_near": "off"}, {"rti_near": 0.3}):
         ctrl = CecController(CecOptions(**extra))
+        full_calls.clear()
         result = run(scenario, make_simulator("mujoco", scenario, noise=True), ctrl, seed=0)
         info = ctrl.info()
         assert info["solver"] == "rti" and result.metrics["collisions"] == 0
         counts[tuple(extra)] = info["full_steps"]
-        # FATROP's steps are counted as its statuses, beside the iteration's
-        fatrop = sum(n for s, n in info["statuses"].items() if s.startswith(("Solve", "Max")))
-        assert fatrop >= info["full_steps"]
+        assert len(full_calls) == info["full_steps"] and all(full_calls)
     assert 0 < counts[()] < scenario.steps / 2
     assert counts[("rti_full_near",)] == 0
     assert counts[("rti_near",)] > counts[()]

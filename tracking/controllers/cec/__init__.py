@@ -22,12 +22,13 @@ pushes the robot inside the margin. The command applied over the last period, u_
 ``u_prev`` (:meth:`tracking.controllers.base.Controller.applied`): the safety filter's
 command when it intervened, not the one CEC proposed.
 
-Solvers (``solver``): ``auto`` (default) is ``rti`` on the kinematic plant and ``fatrop`` on
-MuJoCo (:func:`.options.auto_solver`; ``fatrop`` also with an exact Hessian,
-``cost_to_go=gpi`` or no warm start, ``ipopt`` with a Gauss-Newton Hessian): on the
-kinematic plant the iteration tracked as FATROP's full solve over the sets, with no more
-runs touching, on MuJoCo 1.9-2.6 % worse and with more runs touching under the sampled
-filter, at 0.3-0.44x its step. ``hessian``: exact (``auto`` for the full solves), or
+Solvers (``solver``): ``auto`` (default) is ``rti`` on both plants, on MuJoCo with
+FATROP's full solve on the steps near an obstacle or wall (``rti_full_near``;
+:func:`.options.auto_solver`; ``fatrop`` with an exact Hessian, ``cost_to_go=gpi`` or no
+warm start, ``ipopt`` with a Gauss-Newton Hessian): on the kinematic plant the iteration
+tracked as FATROP's full solve over the sets, with no more runs touching; on MuJoCo it
+tracked 1.9-2.6 % worse alone, within about 1 % with FATROP near obstacles, at about half
+FATROP's step. ``hessian``: exact (``auto`` for the full solves), or
 ``gauss-newton`` (the cost's own curvature: cheaper per iteration on the RK4 model, less
 robust; not with FATROP). ``sqp`` — CasADi ``sqpmethod`` with the ``qrqp`` active-set QP
 solver, exact Hessian convexified by eigenvalue clipping; ``fatrop`` — the same NLP in its

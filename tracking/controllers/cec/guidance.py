@@ -176,7 +176,7 @@ class Geodesic:
             return None
         straight = float(np.linalg.norm(r - p))
         own = float(np.linalg.norm(self.points.reshape(-1, 2)[start] - p))
-        if angle >= 180.0 and own >= 1e-9:
+        if angle == 180.0 and own >= 1e-9:
             # Any node w on the way: |w − p| is at most p's way to its cell plus the cells'
             # way to w (edges weighted by length), so the detour is at most this bound; below
             # the threshold (with room for float32 distances) the walk below ends in None,

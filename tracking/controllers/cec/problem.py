@@ -1,6 +1,6 @@
 """CEC's NLP builder: the parametric problem of one (scenario, options, plant model), its
 variables, dynamics, position constraints with the chance tightening, cost and bounds, as
-CasADi expressions and functions. No solver here (:mod:`tracking.controllers.cec.solve`)."""
+CasADi expressions and functions. No solver here (:mod:`tracking.controllers.cec.solvers`)."""
 
 from __future__ import annotations
 

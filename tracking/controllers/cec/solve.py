@@ -45,7 +45,6 @@ class SolvePolicy:
         self.fallback_stops = 0
         self.rti_fallbacks = 0  # real-time iterations finished by FATROP's full solve
         self.full_steps = 0  # steps solved by FATROP in place of the iteration (rti_near)
-        self._last_full = False
         self._near_pad = (scenario.robot.radius + max(self.options.margin, 0.0)
                           + float(np.max(self.problem.band_max, initial=0.0))
                           + self.options.rti_near)
@@ -141,20 +140,20 @@ class SolvePolicy:
         options = self.options
         warm = self.w is not None and options.warm_start
         if warm:
-            start, rti = None, self.solvers.rti
+            start, rti, full = None, self.solvers.rti, False
             if rti is not None and not self._near(e0, ref):  # it reads controls and slacks
                 result = self.attempt(self.shifted_controls(), None, None, p=p)
                 if (result is not None and 0 < options.rti_fallback < rti.moved):
                     # not converged where it matters: FATROP's full solve from its iterate
                     self.rti_fallbacks += 1
-                    full = self.attempt(result[0], *self.zeros(), p=p, cold=True)
-                    result = full if full is not None else result
-            else:  # near an obstacle in place of the iteration: warm after FATROP's step
-                self.full_steps += int(rti is not None)
+                    finished = self.attempt(result[0], *self.zeros(), p=p, cold=True)
+                    result = finished if finished is not None else result
+            else:  # (near an obstacle, FATROP's full solve in place of the iteration)
+                full = rti is not None
+                self.full_steps += int(full)
                 start = self.shifted(ref, e0[2], u_prev)
-                result = self.attempt(*start, p=p, full=rti is not None,
-                                      cold=rti is not None and not self._last_full)
-            if result is None and self.solvers.stagewise is not None:
+                result = self.attempt(*start, p=p, full=full)
+            if result is None and self.solvers.stagewise is not None and not full:
                 # FATROP: the same start again with its default barrier parameter (the
                 # small one suits a start near the solution only), or after a failed
                 # real-time iteration FATROP's full solve from it.
@@ -193,7 +192,6 @@ class SolvePolicy:
     def keep(self, result: Result, ref: np.ndarray) -> None:
         """Remember the step's solution for the next warm start."""
         (self.w, self.lam_x, self.lam_g), self.ref = result, ref
-        self._last_full = self.solvers.last_solver is not None
 
     def fallback(self, ref: np.ndarray, e0_heading: float | None,
                  u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:

@@ -37,6 +37,8 @@ RESCUE_MAX_ITER = 500  # iterations of the cold IPOPT rescue (at least; or max_i
 # Active-set iterations per QP: a QP that cycles past this is a failed SQP step (retried),
 # not a 0.5 s stall (seen at 1000, the qrqp default).
 QP_MAX_ITER = 100
+
+
 class CecSolvers:
     """The solvers of one problem: the primary one (``solver_name``, ``hessian``) and the
     cold IPOPT rescue, built on first use; on compiled NLP functions where ``codegen``
@@ -181,8 +183,9 @@ class CecSolvers:
     def call(self, w0: np.ndarray, p: np.ndarray, lam_x0: np.ndarray, lam_g0: np.ndarray,
              rescue: bool = False, cold: bool = False, full: bool = False
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One solve from a primal-dual guess (``cold``: a guess with no history): (w,
-        g(w), lam_x, lam_g); see :meth:`stats` for its status. The arguments go in as a
+        """One solve from a primal-dual guess (``cold``: a guess with no history; ``full``:
+        FATROP's full solve where the real-time iteration is the solver): (w, g(w), lam_x,
+        lam_g); see :meth:`stats` for its status. The arguments go in as a
         list of numpy arrays and the results come out as their nonzeros: a DM built in
         Python for each argument and a dense copy of each result cost 0.3 ms a call
         (measured), a third of that this way."""

@@ -18,9 +18,10 @@ constraints, built by the same methods on the same parameters ``p``) in that ord
 
 The copies are extra variables and rows, so a solution of one ordering is a solution of
 the other. :meth:`to_stages` and :meth:`from_stages` carry a primal-dual point across
-(index maps built once), so the solve policy's warm start, status checks and rescue
-(:mod:`.solve`) keep working in the canonical order. FATROP's settings (its warm and cold
-starts, tolerance, iteration limits) are kept here too, with what chose them.
+(index maps built once, used by each call of :mod:`.solvers`), so the solve policy's
+warm start, status checks and rescue (:mod:`.solve`) keep working in the canonical
+order. FATROP's settings (its warm and cold starts, tolerance, iteration limits) are kept
+here too, with what chose them.
 """
 
 from __future__ import annotations
