@@ -12,8 +12,7 @@ from tracking.core.errors import OptionError
 
 SOLVERS = ("auto", "sqp", "ipopt", "fatrop", "rti")
 HESSIANS = ("auto", "exact", "gauss-newton")
-CODEGENS = ("auto", "on", "off")
-ON_OFF_AUTO = ("auto", "on", "off")
+AUTO_ON_OFF = ("auto", "on", "off")  # codegen, rti_full_near
 COSTS_TO_GO = ("euclidean", "geodesic", "gpi")
 MAX_HORIZON = 50  # steps; the NLP's size and the time per step grow with it
 # cec.margin=-1 by plant (seeds 0-4, noise on, filter off, measured). The report's plant:
@@ -138,8 +137,8 @@ class CecOptions:
         if self.solver not in SOLVERS:
             raise OptionError("solver", f"must be one of {', '.join(SOLVERS)}, "
                               f"got {self.solver!r}")
-        if self.codegen not in CODEGENS:
-            raise OptionError("codegen", f"must be one of {', '.join(CODEGENS)}, "
+        if self.codegen not in AUTO_ON_OFF:
+            raise OptionError("codegen", f"must be one of {', '.join(AUTO_ON_OFF)}, "
                               f"got {self.codegen!r}")
         if self.cost_to_go not in COSTS_TO_GO:
             raise OptionError("cost_to_go", f"must be one of {', '.join(COSTS_TO_GO)}, "
@@ -198,8 +197,8 @@ class CecOptions:
             raise OptionError("rti_iterations", f"must be in 1..50, got {self.rti_iterations}")
         if not (np.isfinite(self.rti_tol) and self.rti_tol > 0):
             raise OptionError("rti_tol", f"must be a finite number > 0, got {self.rti_tol}")
-        if self.rti_full_near not in ON_OFF_AUTO:
-            raise OptionError("rti_full_near", f"must be one of {', '.join(ON_OFF_AUTO)}, "
+        if self.rti_full_near not in AUTO_ON_OFF:
+            raise OptionError("rti_full_near", f"must be one of {', '.join(AUTO_ON_OFF)}, "
                               f"got {self.rti_full_near!r}")
         if not (np.isfinite(self.rti_near) and self.rti_near >= 0):
             raise OptionError("rti_near", f"must be a finite number >= 0 [m], "
