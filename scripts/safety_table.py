@@ -42,13 +42,19 @@ def table(r: dict, extra: list[str]) -> str:
     head = ["plant", "controller", "filter", "runs with a collision", "collision steps",
             "worst clearance [m]", "mean tracking_error", "× baseline", "solver failures",
             "GPI recoveries", "filter interventions", "median ms/step (filter cost)"]
+    own = any("filter_ms_median" in s for s in r["summary"])  # results that time it
+    if own:
+        head[-1] = "median ms/step (filter cost; the filter's own)"
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for s in r["summary"]:
         if "mean_tracking_error" not in s:
             continue
         failed = f" ({s['failed_runs']} failed)" if s["failed_runs"] else ""
-        cost = (f" (+{s['filter_overhead_ms']:.3f})" if s.get("filter_overhead_ms") is not None
+        cost = (f" (+{s['filter_overhead_ms']:.3f}" if s.get("filter_overhead_ms") is not None
                 else "")
+        if cost:
+            cost += (f"; {s['filter_ms_median']:.3f})" if own and "filter_ms_median" in s
+                     else ")")
         lines.append("| " + " | ".join([
             s["sim"], s["controller"], s["filter"],
             f"{s['runs_with_collision']}/{s['runs']}{failed}", str(s["collision_steps"]),

@@ -51,6 +51,11 @@ def test_bench_safety_reports_each_controller_plant_and_filter(cli, subset, tmp_
     assert recs["baseline", "off"]["ratio_to_baseline"] == pytest.approx(1.0)
     assert recs["baseline", "off"]["interventions"] == 0
     assert "filter_overhead_ms" in recs["cec", "probability"]
+    # the filter's own time a step: part of the step, and none without a filter
+    for ctrl in ("baseline", "cec"):
+        own = recs[ctrl, "probability"]["filter_ms_median"]
+        assert 0 < own < recs[ctrl, "probability"]["step_ms_median"]
+        assert "filter_ms_median" not in recs[ctrl, "off"]
     # the figures are those of the runs themselves
     te, worst = [], np.inf
     for name in SUBSET:

@@ -249,3 +249,28 @@ def test_gauss_newton_runs_with_sqp_and_ipopt():
         assert ctrl.info()["hessian"] == "gauss-newton" and ctrl.info()["solver"] == solver
         assert result.metrics["solver_failures"] == 0 and ctrl.solving.rescues == 0
         assert result.metrics["tracking_error"] < 40
+
+
+
+@pytest.mark.parametrize("solver", ["rti", "fatrop", "sqp"])
+def test_the_first_step_is_ipopt_s_cold_solve_whatever_the_solver(monkeypatch, solver):
+    """With no history, the first step is IPOPT's cold solve from the standstill guess
+    (FATROP's cold solve there, 4x cheaper, chose another way round on 2 of the 30
+    held-out scenarios, tracking them 15-22 % worse on every seed), and the steps after
+    go on warm with the solver asked for."""
+    from tracking.experiments.run import run
+    from tracking.plants.kinematic import KinematicSimulator
+
+    scenario = load_scenario("lissajous", {"time.duration": 5})
+    original, calls = CecSolvers.call, []
+
+    def call(self, w0, p, lam_x0, lam_g0, rescue=False, cold=False, full=False):
+        out = original(self, w0, p, lam_x0, lam_g0, rescue, cold, full)
+        calls.append(rescue)
+        return out
+
+    monkeypatch.setattr(CecSolvers, "call", call)
+    ctrl = CecController(CecOptions(solver=solver))
+    result = run(scenario, KinematicSimulator(scenario, noise=True), ctrl, seed=0)
+    assert calls[0] and not any(calls[1:]) and len(calls) >= scenario.steps
+    assert result.metrics["solver_failures"] == 0 and ctrl.solving.rescues == 0

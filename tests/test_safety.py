@@ -219,3 +219,20 @@ def test_one_position_clearance_is_the_vectorised_one_to_the_bit():
     vectorised = check.clearance(points)
     for q, c in zip(points, vectorised, strict=True):
         assert check.clearance_one(float(q[0]), float(q[1])) == c
+
+
+@pytest.mark.parametrize("method", ["sampled", "probability"])
+def test_the_filter_times_itself_apart_from_the_controller_it_wraps(method):
+    """Each step's filter time leaves out the wrapped controller's act: one per step, each
+    shorter than the loop's time of that step, the result file's figures made of them."""
+    from tracking.plants.kinematic import KinematicSimulator
+
+    sc = load_scenario("lissajous", {"time.duration": 10})
+    f = make_controller("cec", None, {"filter": True, "method": method})
+    result = run(sc, KinematicSimulator(sc, noise=True), f, seed=0)
+    own = np.asarray(f.filter_times)
+    assert len(own) == sc.steps and np.all(own > 0)
+    assert np.all(own < result.step_times_s)
+    figures = result.controller_info["safety"]["filter_ms"]
+    assert figures["median"] == pytest.approx(np.median(own) * 1e3)
+    assert figures["median"] < result.metrics["step_time_ms"]["median"]

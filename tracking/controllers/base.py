@@ -2,14 +2,45 @@
 
 from __future__ import annotations
 
+import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
+from tracking.core.errors import UserError
 from tracking.plants.prediction import EulerModel, PlantModel
 from tracking.problem.scenario import Scenario
+
+
+class ControlError(UserError, RuntimeError):
+    """A controller returned a control the plant cannot take: a controller's bug, shown
+    as one line (a RuntimeError too, as it was before plugins)."""
+
+
+def check_control(name: str, k: int, u: Any, u_min: np.ndarray,
+                  u_max: np.ndarray) -> np.ndarray:
+    """``u`` as an array of 2 finite numbers within ``[u_min, u_max]`` (1e-9 of slack);
+    anything else is a :class:`ControlError` naming controller ``name``, step and reason."""
+    where = f"controller {name} at step {k}"
+    try:
+        arr = np.asarray(u, dtype=float)
+    except (TypeError, ValueError):
+        raise ControlError(f"{where}: returned {u!r}, not numbers (v, ω)") from None
+    if arr.shape != (2,):
+        raise ControlError(f"{where}: returned a control of shape {arr.shape}, "
+                           "expected 2 numbers (v, ω)")
+    v, w = float(arr[0]), float(arr[1])  # plain numbers: every step of every run
+    if not (math.isfinite(v) and math.isfinite(w)):
+        raise ControlError(f"{where}: returned {arr.tolist()}, not a finite control")
+    if (v < float(u_min[0]) - 1e-9 or w < float(u_min[1]) - 1e-9
+            or v > float(u_max[0]) + 1e-9 or w > float(u_max[1]) + 1e-9):
+        raise ControlError(f"{where}: returned (v, ω) = {arr.tolist()}, outside the "
+                           f"control box [{np.asarray(u_min).tolist()}, "
+                           f"{np.asarray(u_max).tolist()}]")
+    return arr
 
 
 @dataclass(frozen=True)
@@ -86,7 +117,9 @@ class Wrapper(Controller):
     """A controller around another one (the safety filters): it takes the wrapped
     controller's name (result files and sweeps keep saying ``baseline``, ``cec``, ...),
     resets it, passes the applied command on, reports its solver failures and plan, and adds
-    its own ``interventions`` to the counters. A subclass chooses the control in ``act``."""
+    its own ``interventions`` to the counters. A subclass chooses the control in
+    :meth:`filter`; ``filter_times`` holds the time of each step's :meth:`filter` alone
+    (the wrapped controller's ``act`` left out), summarized by :meth:`filter_ms`."""
 
     def __init__(self, inner: Controller, options: Any = None):
         super().__init__(options)
@@ -94,11 +127,35 @@ class Wrapper(Controller):
         inner.filtered = True
         self.name = inner.name  # type: ignore[misc]  # the wrapped controller's name
         self.interventions = 0
+        self.filter_times: list[float] = []  # [s] a step
 
     def reset(self, scenario: Scenario, model: PlantModel | None = None) -> None:
         super().reset(scenario, model)
         self.inner.reset(scenario, model)
         self.interventions = 0
+        self.filter_times = []
+
+    def act(self, k: int, state: np.ndarray) -> np.ndarray:
+        # the wrapped controller's control is checked before it is filtered (a plugin's
+        # NaN or wrong shape is one line naming it, not an error inside the filter)
+        robot = self.scenario.robot
+        nominal = check_control(self.inner.name, k, self.inner.act(k, state),
+                                robot.u_min, robot.u_max)
+        start = time.perf_counter()
+        u = self.filter(np.asarray(state, dtype=float), nominal, k)
+        self.filter_times.append(time.perf_counter() - start)
+        return u
+
+    @abstractmethod
+    def filter(self, state: np.ndarray, nominal: np.ndarray, k: int = 0) -> np.ndarray:
+        """The control to apply at step ``k`` from ``state`` where the wrapped controller
+        asks for ``nominal`` (checked: 2 finite numbers within the box)."""
+
+    def filter_ms(self) -> dict[str, float]:
+        """The filter's own time a step [ms] over the run: median, p99 and mean."""
+        t = np.asarray(self.filter_times or [0.0]) * 1e3
+        return {"median": float(np.median(t)), "p99": float(np.percentile(t, 99)),
+                "mean": float(t.mean())}
 
     @property
     def solver_failures(self) -> int:  # type: ignore[override]

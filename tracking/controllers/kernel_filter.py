@@ -42,7 +42,6 @@ from tracking.controllers.kernel import (
     prev_cell,
 )
 from tracking.controllers.kernel_grid import prev_cell_one
-from tracking.controllers.plugins import check_control
 from tracking.controllers.safe_probability import (
     ProbabilitySpec,
     probability_for,
@@ -154,14 +153,6 @@ class KernelFilter(Wrapper):
         cells in its disturbance box grown by GROW cells."""
         n, good = box_cells(self.kernel, self.kernel.entry, y, p, grow=GROW)
         return good / np.maximum(n, 1)
-
-    def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        # the wrapped controller's control is checked before it is filtered (a plugin's
-        # NaN or wrong shape is one line naming it, not an error inside the filter)
-        robot = self.scenario.robot
-        nominal = check_control(self.inner.name, k, self.inner.act(k, state),
-                                robot.u_min, robot.u_max)
-        return self.filter(np.asarray(state, dtype=float), nominal, k)
 
     def _successors(self, state: np.ndarray, U: np.ndarray):
         """Each control's successor pose (M, 3), its previous-command cell, whether it is a
@@ -275,7 +266,8 @@ class KernelFilter(Wrapper):
         return {**self.inner.info(),
                 "safety": {"filter": True, "margin": self.margin,
                            "interventions": self.interventions,
-                           "steps_outside": self.outside_steps, **self._set_info()}}
+                           "steps_outside": self.outside_steps,
+                           "filter_ms": self.filter_ms(), **self._set_info()}}
 
     def _set_info(self) -> dict[str, Any]:
         kern = self.kernel

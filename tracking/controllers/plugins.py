@@ -22,15 +22,12 @@ import dataclasses
 import importlib
 import importlib.metadata
 import inspect
-import math
 import os
 import re
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from tracking.controllers.base import Controller
+from tracking.controllers.base import ControlError, Controller, check_control
 from tracking.core.errors import UserError
 
 GROUP = "tracking.controllers"  # the entry-point group
@@ -49,11 +46,6 @@ class PluginError(UserError):
         self.plugin, self.reason = plugin, reason
         also = f" ({target})" if target and target != plugin else ""
         super().__init__(f"controller plugin {plugin}{also}: {reason}")
-
-
-class ControlError(UserError, RuntimeError):
-    """A controller returned a control the plant cannot take: a controller's bug, shown
-    as one line (a RuntimeError too, as it was before plugins)."""
 
 
 @dataclass(frozen=True)
@@ -170,29 +162,6 @@ def option_fields(cls: type[Controller]) -> list[tuple[str, str, Any]]:
         kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
         out.append((f.name, kind, default))
     return out
-
-
-def check_control(name: str, k: int, u: Any, u_min: np.ndarray,
-                  u_max: np.ndarray) -> np.ndarray:
-    """``u`` as an array of 2 finite numbers within ``[u_min, u_max]`` (1e-9 of slack);
-    anything else is a :class:`ControlError` naming controller ``name``, step and reason."""
-    where = f"controller {name} at step {k}"
-    try:
-        arr = np.asarray(u, dtype=float)
-    except (TypeError, ValueError):
-        raise ControlError(f"{where}: returned {u!r}, not numbers (v, ω)") from None
-    if arr.shape != (2,):
-        raise ControlError(f"{where}: returned a control of shape {arr.shape}, "
-                           "expected 2 numbers (v, ω)")
-    v, w = float(arr[0]), float(arr[1])  # plain numbers: every step of every run
-    if not (math.isfinite(v) and math.isfinite(w)):
-        raise ControlError(f"{where}: returned {arr.tolist()}, not a finite control")
-    if (v < float(u_min[0]) - 1e-9 or w < float(u_min[1]) - 1e-9
-            or v > float(u_max[0]) + 1e-9 or w > float(u_max[1]) + 1e-9):
-        raise ControlError(f"{where}: returned (v, ω) = {arr.tolist()}, outside the "
-                           f"control box [{np.asarray(u_min).tolist()}, "
-                           f"{np.asarray(u_max).tolist()}]")
-    return arr
 
 
 __all__ = ["ENV", "GROUP", "RESERVED", "ControlError", "Plugin", "PluginError",

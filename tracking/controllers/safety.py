@@ -51,7 +51,6 @@ from tracking.controllers.clearance import (
     ClearancePolicy,
     filter_delta,
 )
-from tracking.controllers.plugins import check_control
 from tracking.core.errors import OptionError
 from tracking.plants.prediction import PlantModel
 from tracking.problem.dynamics import wrap_angle
@@ -338,15 +337,7 @@ class SafetyFilter(Wrapper):
         span = scenario.robot.u_max - scenario.robot.u_min
         self._scale = 1.0 / span
 
-    def act(self, k: int, state: np.ndarray) -> np.ndarray:
-        # the wrapped controller's control is checked before it is filtered (a plugin's
-        # NaN or wrong shape is one line naming it, not an error inside the filter)
-        robot = self.scenario.robot
-        nominal = check_control(self.inner.name, k, self.inner.act(k, state),
-                                robot.u_min, robot.u_max)
-        return self.filter(np.asarray(state, dtype=float), nominal)
-
-    def filter(self, state: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    def filter(self, state: np.ndarray, nominal: np.ndarray, k: int = 0) -> np.ndarray:
         """The nominal control if admissible, else the nearest admissible one (or the best
         scored); counts an intervention when it replaces the nominal."""
         check = self.check
@@ -369,7 +360,8 @@ class SafetyFilter(Wrapper):
     def info(self) -> dict[str, Any]:
         return {**self.inner.info(),
                 "safety": {"filter": True, "margin": self.margin,
-                           "interventions": self.interventions}}
+                           "interventions": self.interventions,
+                           "filter_ms": self.filter_ms()}}
 
 
 def recovery_control(check: ClearanceCheck, state: np.ndarray, u_prev: np.ndarray,

@@ -160,6 +160,9 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 collided=sorted({f"{Path(r['scenario']).stem}#{r['seed']}" for r in ok
                                  if r["collisions"] > 0}),
             )
+        if ok and all("filter_ms.median" in r for r in ok):  # the filter's own time
+            rec["filter_ms_median"] = statistics.median(float(r["filter_ms.median"])
+                                                        for r in ok)
         out.append(rec)
     # the ratio to the baseline over the same scenarios and seeds
     te = {(r["sim"], _filter_of(r), r["controller"], r["scenario"], r["seed"]):
@@ -193,7 +196,8 @@ def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
     """The figures as a Markdown table, one row per plant × filter × controller."""
     head = ["plant", "controller", "filter", "runs", "runs with a collision",
             "collision steps", "worst clearance [m]", "mean tracking_error", "× baseline",
-            "solver failures", "GPI recoveries", "filter interventions", "median ms/step"]
+            "solver failures", "GPI recoveries", "filter interventions", "median ms/step",
+            "the filter's own ms/step"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary:
         if "mean_tracking_error" not in r:
@@ -206,7 +210,7 @@ def markdown_table(summary: Sequence[dict[str, Any]]) -> str:
                  str(r["collision_steps"]), _f(r["worst_clearance"], 3),
                  _f(r["mean_tracking_error"], 1), _f(r["ratio_to_baseline"], 2),
                  str(r["solver_failures"]), str(r["recoveries"]), str(r["interventions"]),
-                 _f(r["step_ms_median"], 3)]
+                 _f(r["step_ms_median"], 3), _f(r.get("filter_ms_median"), 3)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -59,6 +59,9 @@ def run_task(task: Task) -> dict[str, Any]:
             else:
                 row[name] = value
         row.update({f"counters.{k}": v for k, v in result.counters.items()})
+        own = result.controller_info.get("safety", {}).get("filter_ms")
+        if own is not None:  # a safety filter's own time a step, the controller's left out
+            row.update({f"filter_ms.{k}": v for k, v in own.items()})
     except Exception as exc:  # a failed run is data, and the sweep goes on
         row = failed_row(task, f"{type(exc).__name__}: {exc}")
     row["run_wall_s"] = time.perf_counter() - start
