@@ -4,6 +4,7 @@ replaces, on real EGL/OSMesa frames."""
 
 import copy
 import os
+import signal
 import time
 
 import numpy as np
@@ -192,20 +193,23 @@ def _run(tmp_path, name, sim, background, *extra):
     return out.read_bytes()
 
 
-@pytest.mark.parametrize("sim", ["mujoco", "kinematic"])
-def test_a_video_drawn_in_a_second_process_is_the_same_file(tmp_path, sim):
-    behind = _run(tmp_path, "bg", sim, "true")
+@pytest.mark.parametrize("sim, renderers", [("mujoco", 2), ("kinematic", 1),
+                                           ("kinematic", 3)])
+def test_a_video_drawn_in_second_processes_is_the_same_file(tmp_path, sim, renderers):
+    """Drawn by one process or shared out among several (each every n-th frame, the
+    first encoding them all), the file is the one drawn in the loop, byte for byte."""
+    behind = _run(tmp_path, "bg", sim, "true", "--set", f"video.renderers={renderers}")
     inline = _run(tmp_path, "fg", sim, "false")
     assert len(behind) > 10_000
     assert behind == inline
     assert not list(tmp_path.glob(".*"))  # no temporary file left
 
 
-def _background(tmp_path):
+def _background(tmp_path, renderers=2):
     scenario, model, _ = _world()
-    options = VideoOptions(width=W, height=H)
+    options = VideoOptions(width=W, height=H, renderers=renderers)
     return BackgroundVideo(VideoRecorder, tmp_path / "v.mp4", scenario, options, model,
-                           model=model, options=options), model
+                           model=model, options=options, renderers=renderers), model
 
 
 def _gone(pid: int) -> bool:
@@ -218,7 +222,7 @@ def _gone(pid: int) -> bool:
 
 def test_a_failure_in_the_second_process_is_raised_here_and_leaves_no_file(tmp_path):
     video, model = _background(tmp_path)
-    pid = video._proc.pid
+    pids = [proc.pid for proc in video._procs]
     with video:
         video.frame_qpos(model.qpos0, 0.0)
         video.frame_qpos(np.zeros(model.nq + 5), 0.1)  # a world this is not
@@ -226,7 +230,27 @@ def test_a_failure_in_the_second_process_is_raised_here_and_leaves_no_file(tmp_p
             for k in range(100):
                 video.frame_qpos(model.qpos0, 0.2 + 0.1 * k)
             video.finish()
-    assert _gone(pid)
+    assert len(pids) == 2 and all(_gone(pid) for pid in pids)
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_renderer_killed_midway_is_an_error_here_and_leaves_no_file(tmp_path):
+    """The second renderer killed: the encoder waiting for its frame says so, that is
+    raised here, and no file is left."""
+    video, model = _background(tmp_path)
+    pids = [proc.pid for proc in video._procs]
+    with video:
+        for k in range(10):
+            video.frame_qpos(model.qpos0, 0.1 * k)
+        deadline = time.monotonic() + 60.0
+        while video._rendered.value < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.kill(pids[1], signal.SIGKILL)
+        with pytest.raises(RuntimeError, match="renderer"):
+            for k in range(10, 300):
+                video.frame_qpos(model.qpos0, 0.1 * k)
+            video.finish()
+    assert all(_gone(pid) for pid in pids)
     assert not list(tmp_path.iterdir())
 
 
@@ -237,7 +261,7 @@ def test_closing_an_unfinished_background_video_stops_it_and_removes_the_file(
     (patience 0: killed at once) has its file removed by this process."""
     monkeypatch.setattr(background, "_CLOSE_TIMEOUT", patience)
     video, model = _background(tmp_path)
-    pid = video._proc.pid
+    pids = [proc.pid for proc in video._procs]
     for k in range(60):
         video.frame_qpos(model.qpos0, 0.1 * k)
     deadline = time.monotonic() + 60.0
@@ -245,7 +269,7 @@ def test_closing_an_unfinished_background_video_stops_it_and_removes_the_file(
         time.sleep(0.01)  # its file is open
     assert video._tmp.value and list(tmp_path.glob(".*"))
     video.close()
-    assert _gone(pid)
+    assert all(_gone(pid) for pid in pids)
     assert not list(tmp_path.iterdir())
     video.close()  # closing twice is harmless
     with pytest.raises(RuntimeError, match="closed"):

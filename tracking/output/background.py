@@ -1,18 +1,23 @@
-"""A video rendered and encoded in a second process, beside the run that it films.
+"""A video rendered and encoded in second processes, beside the run that it films.
 
 A run's frames cost more than its steps: at the default 640x480, 900 frames took 18 s of
 the main job's 24, one after the other in the simulation loop, measured on 2 cores. Here
-the loop only sends each frame's poses (``qpos``, a few hundred bytes) down a pipe; a
-spawned process owns the renderer and the encoder and draws the frames as they come. The
-frames are the same as those drawn in the loop (the same :class:`VideoRecorder` draws
-them from the same ``qpos``), and so is the file.
+the loop only sends each frame's poses (``qpos``, a few hundred bytes) down a pipe to
+each of ``renderers`` spawned processes. Each owns a renderer and draws every
+``renderers``-th frame (the first process frames 0, n, 2n, ..., the second 1, n + 1, ...);
+the first also owns the encoder and takes the others' frames from a pipe each, in their
+order. Every process keeps the robot's trail from every frame's pose, drawn or not
+(:meth:`~tracking.output.render.VideoRecorder.skip_qpos`), so the frames are the same as
+those drawn in the loop (the same :class:`VideoRecorder` draws them from the same
+``qpos``), and so is the file.
 
-* The pipe is the only buffer: when the renderer falls behind by some 200 frames, the
-  loop waits for it. :meth:`BackgroundVideo.finish` waits for the last frame, with a
-  progress bar on a terminal.
-* A failure in the renderer (no OpenGL, a full disk) is raised in this process at the
+* The pipes are the only buffers: when the renderers fall behind by some 200 frames, the
+  loop waits for them, and a renderer waits for the encoder to take its last frame.
+  :meth:`BackgroundVideo.finish` waits for the last frame, with a progress bar on a
+  terminal.
+* A failure in a renderer (no OpenGL, a full disk) is raised in this process at the
   next frame or at :meth:`~BackgroundVideo.finish`, as the same kind of error, and the
-  unfinished file is removed. :meth:`~BackgroundVideo.close` stops the process.
+  unfinished file is removed. :meth:`~BackgroundVideo.close` stops the processes.
 """
 
 from __future__ import annotations
@@ -30,46 +35,66 @@ import numpy as np
 from tracking.core.errors import UserError
 from tracking.plants._mujoco import GLError
 
-_START_TIMEOUT = 120.0  # [s] for the process to import, open a GL context and say so
-_CLOSE_TIMEOUT = 10.0  # [s] for it to stop when asked, before it is killed
+_START_TIMEOUT = 120.0  # [s] for a process to import, open a GL context and say so
+_CLOSE_TIMEOUT = 10.0  # [s] for the processes to stop when asked, before they are killed
+_POLL = 0.2  # [s] between looks at the stop event while a process waits
 
 
 class BackgroundVideo:
     """The recorder ``factory(*args)`` (a :class:`~tracking.output.render.VideoRecorder`)
-    living in a spawned process, driven by the same calls: :meth:`frame_qpos`,
-    :meth:`set_plan`, :meth:`finish`, :meth:`close`. ``model`` is the world whose
-    ``qpos`` the frames carry, ``options`` the recorder's
+    living in ``renderers`` spawned processes, driven by the same calls:
+    :meth:`frame_qpos`, :meth:`set_plan`, :meth:`finish`, :meth:`close`. ``model`` is the
+    world whose ``qpos`` the frames carry, ``options`` the recorder's
     :class:`~tracking.output.render.VideoOptions`."""
 
     def __init__(self, factory: Callable[..., Any], *args: Any, model: Any, options: Any,
-                 progress: bool = False):
+                 progress: bool = False, renderers: int = 1):
         self.model = model
         self.options = options
         self.progress = progress
         self.frames = 0  # sent
-        # The recorder's arguments (the world: ~1 MB) go down the pipe, pickled here (a
-        # failure is raised now), sent by a thread while the child starts: through the
+        n = max(1, int(renderers))
+        # The recorder's arguments (the world: ~1 MB) go down the pipes, pickled here (a
+        # failure is raised now), sent by a thread while the children start: through the
         # spawn itself they would block this process on a child that never reads them.
         payload = ForkingPickler.dumps((factory, args))
         ctx = multiprocessing.get_context("spawn")
-        self._rendered = ctx.Value("l", 0)
-        self._stop = ctx.Event()  # out of band: the child stops without reading the pipe
-        self._tmp = ctx.Array("c", 4096)  # the child's unfinished file, removed if killed
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve,
-                                 args=(child, self._rendered, self._stop, self._tmp),
-                                 name="tracking-video", daemon=True)
+        self._rendered = ctx.Value("l", 0)  # frames encoded
+        self._stop = ctx.Event()  # out of band: the children stop without reading a pipe
+        self._tmp = ctx.Array("c", 4096)  # the unfinished file, removed if killed
+        # renderer i > 0 hands its frames to renderer 0 (the encoder) down peers[i - 1]
+        peers = [ctx.Pipe(duplex=False) for _ in range(n - 1)]  # (receiving, sending)
+        self._conns: list[Any] = []
+        self._procs: list[Any] | None = []
         try:
-            self._proc.start()
+            for i in range(n):
+                ends = [r for r, _ in peers] if i == 0 else [peers[i - 1][1]]
+                conn, child = ctx.Pipe()
+                self._conns.append(conn)
+                proc = ctx.Process(target=_serve, name=f"tracking-video-{i}", daemon=True,
+                                   args=(child, i, n, ends, self._rendered, self._stop,
+                                         self._tmp))
+                try:
+                    proc.start()
+                finally:
+                    child.close()
+                self._procs.append(proc)
         except BaseException:
-            self._conn.close()
-            child.close()
+            self.close()
             raise
-        child.close()
+        finally:
+            for ends in peers:  # this process's copies: a child gone is an EOF to the other
+                for end in ends:
+                    end.close()
         self._handover = threading.Thread(target=self._hand_over, args=(payload,),
                                           daemon=True)
         self._handover.start()
         self._ready = False
+
+    @property
+    def _proc(self) -> Any:
+        """The process that encodes (the first)."""
+        return self._procs[0] if self._procs else None
 
     # ------------------------------------------------------------------ calls
 
@@ -90,34 +115,42 @@ class BackgroundVideo:
             from tqdm import tqdm
 
             bar = tqdm(total=self.frames, desc="video", unit="frame", leave=False)
+        encoder = self._conns[0]
         try:
-            while not self._conn.poll(0.1):
+            while not encoder.poll(0.1):
                 if bar is not None:
                     bar.update(self._rendered.value - bar.n)
-                if not self._proc.is_alive() and not self._conn.poll():
+                if not self._proc.is_alive() and not encoder.poll():
                     break  # the reply says why
         finally:
             if bar is not None:
                 bar.close()
-        return Path(self._reply("finished"))
+        path = self._reply(0, "finished")
+        for i in range(1, len(self._conns)):
+            self._reply(i, "finished")
+        return Path(path)
 
     def close(self) -> None:
-        """Stop the process: it removes its unfinished video, or this one does after
+        """Stop the processes: they remove their unfinished video, or this one does after
         killing a process that did not stop."""
-        if self._proc is None:
+        if self._procs is None:
             return
         self._stop.set()
-        self._proc.join(_CLOSE_TIMEOUT)
-        if self._proc.is_alive():
-            self._proc.kill()
-            self._proc.join()
+        for proc in self._procs:
+            proc.join(_CLOSE_TIMEOUT)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
         left = self._tmp.value.decode()
         if left:
             Path(left).unlink(missing_ok=True)
-        self._conn.close()  # a handover still under way fails and ends
-        self._handover.join()
-        self._proc.close()
-        self._proc = None
+        for conn in self._conns:
+            conn.close()  # a handover still under way fails and ends
+        if hasattr(self, "_handover"):
+            self._handover.join()
+        for proc in self._procs:
+            proc.close()
+        self._procs = None
 
     def __enter__(self) -> BackgroundVideo:
         return self
@@ -125,82 +158,138 @@ class BackgroundVideo:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    # ------------------------------------------------------------------ the pipe
+    # ------------------------------------------------------------------ the pipes
 
     def _hand_over(self, payload: bytes) -> None:
         try:
-            self._conn.send_bytes(payload)
+            for conn in self._conns:
+                conn.send_bytes(payload)
         except OSError:
-            pass  # it died or was stopped: seen when it does not say it is ready
+            pass  # one died or was stopped: seen when it does not say it is ready
 
     def _send(self, name: str, *args: Any) -> None:
-        if self._proc is None:
+        if self._procs is None:
             raise RuntimeError("video: the recorder is closed")
         if not self._ready:
             self._handover.join(_START_TIMEOUT)
-            if self._handover.is_alive() or not self._conn.poll(_START_TIMEOUT):
-                raise RuntimeError("video: the renderer's process did not start within "
-                                   f"{_START_TIMEOUT:.0f} s")
-            self._reply("ready")
+            for i, conn in enumerate(self._conns):
+                if self._handover.is_alive() or not conn.poll(_START_TIMEOUT):
+                    raise RuntimeError("video: the renderer's process did not start within "
+                                       f"{_START_TIMEOUT:.0f} s")
+                self._reply(i, "ready")
             self._ready = True
-        if self._conn.poll():  # a message before the end is a failure
-            self._reply("finished")
-        try:
-            self._conn.send((name, args))
-        except OSError:  # it died: its last words, if any, say why
-            self._reply("finished")
+        for i, conn in enumerate(self._conns):
+            if conn.poll():  # a message before the end is a failure
+                self._reply(i, "finished")
+        message = ForkingPickler.dumps((name, args))  # pickled once for every process
+        for i, conn in enumerate(self._conns):
+            try:
+                conn.send_bytes(message)
+            except OSError:  # it died: its last words, if any, say why
+                self._reply(i, "finished")
 
-    def _reply(self, expected: str) -> Any:
-        """The child's next message, when it is ``expected``; its failure raised here."""
-        try:
-            kind, value = self._conn.recv()
-        except (EOFError, OSError):
-            self._proc.join(_CLOSE_TIMEOUT)
-            raise RuntimeError(
-                f"video: the renderer's process stopped (exit code {self._proc.exitcode}); "
-                "a script that films a run must start it under "
-                "`if __name__ == \"__main__\":` (the process imports the script), or set "
-                "video.background=false") from None
+    def _reply(self, i: int, expected: str) -> Any:
+        """Process ``i``'s next message, when it is ``expected``; a failure raised here
+        (another process's own, where one stopped because that one did)."""
+        kind, value = self._receive(i)
         if kind == expected:
             return value
+        for j, conn in enumerate(self._conns):  # the first failure: a renderer's own
+            if j != i and conn.poll():
+                other = self._receive(j)
+                if other[0] == "error":
+                    kind, value = other
+                    break
         error, text = value
         raise {"gl": GLError, "user": UserError}.get(error, RuntimeError)(text)
 
+    def _receive(self, i: int) -> tuple[str, Any]:
+        try:
+            return self._conns[i].recv()
+        except (EOFError, OSError):
+            proc = self._procs[i]
+            proc.join(_CLOSE_TIMEOUT)
+            raise RuntimeError(
+                f"video: the renderer's process stopped (exit code {proc.exitcode}); "
+                "a script that films a run must start it under "
+                "`if __name__ == \"__main__\":` (the process imports the script), or set "
+                "video.background=false") from None
 
-def _serve(conn, rendered, stop, tmp) -> None:
-    """The child: build the recorder, then do what the pipe says until finish, or until
-    the parent is gone or asks it to stop."""
+
+class _Stopped(Exception):
+    """The parent asked the process to stop."""
+
+
+def _serve(conn, index: int, count: int, peers: list, rendered, stop, tmp) -> None:
+    """Renderer ``index`` of ``count``: build the recorder, then do what the pipe says
+    until finish, or until the parent is gone or asks it to stop. It draws the frames
+    whose number is ``index`` modulo ``count``; the first encodes them all, the frames of
+    renderer i taken from ``peers[i - 1]``, and the others send theirs to it
+    (``peers[0]``)."""
     try:
         factory, args = pickle.loads(conn.recv_bytes())
         recorder = factory(*args)
+        recorder.encode = index == 0
     except Exception as exc:
         conn.send(("error", _describe(exc)))
         return
     conn.send(("ready", None))
+    shape = (recorder.options.height, recorder.options.width, 3)
+    frame = 0
     with recorder:  # its unfinished file is removed on the way out
         while True:
             try:
-                while not conn.poll(0.2):
-                    if stop.is_set():
-                        return
-                if stop.is_set():
-                    return
+                _wait(conn, stop)
                 name, call_args = conn.recv()
-            except (EOFError, OSError):
-                return  # the run is gone
+            except (_Stopped, EOFError, OSError):
+                return  # asked to stop, or the run is gone
             try:
                 if name == "finish":
                     tmp.value = b""
-                    conn.send(("finished", str(recorder.finish())))
+                    conn.send(("finished", str(recorder.finish()) if index == 0 else None))
                     return
-                getattr(recorder, name)(*call_args)
-            except Exception as exc:
-                conn.send(("error", _describe(exc)))
-                return
-            if name == "frame_qpos":
+                if name != "frame_qpos":
+                    getattr(recorder, name)(*call_args)
+                    continue
+                owner, frame = frame % count, frame + 1
+                if owner != index:
+                    recorder.skip_qpos(*call_args)
+                if index > 0:
+                    if owner == index:
+                        pixels = np.ascontiguousarray(recorder.frame_qpos(*call_args))
+                        peers[0].send_bytes(pixels.reshape(-1))  # flat: its bytes
+                    continue
+                if owner == 0:
+                    recorder.frame_qpos(*call_args)
+                else:
+                    recorder.append(_pixels(peers[owner - 1], stop, shape, owner))
                 if rendered.value == 0 and recorder.unfinished is not None:
                     tmp.value = str(recorder.unfinished).encode()[:4095]
                 rendered.value += 1
+            except _Stopped:
+                return
+            except Exception as exc:
+                conn.send(("error", _describe(exc)))
+                return
+
+
+def _wait(conn, stop) -> None:
+    """Until ``conn`` has something to read; :class:`_Stopped` when asked to stop."""
+    while not conn.poll(_POLL):
+        if stop.is_set():
+            raise _Stopped
+    if stop.is_set():
+        raise _Stopped
+
+
+def _pixels(peer, stop, shape: tuple[int, int, int], owner: int) -> np.ndarray:
+    """The next frame renderer ``owner`` drew, from its pipe ``peer``."""
+    _wait(peer, stop)
+    try:
+        data = peer.recv_bytes()
+    except (EOFError, OSError):
+        raise RuntimeError(f"video: renderer {owner} stopped") from None
+    return np.frombuffer(data, dtype=np.uint8).reshape(shape)
 
 
 _MAX_TEXT = 4000  # characters of a failure sent back: a message, not a pipe's worth

@@ -55,6 +55,9 @@ class VideoOptions:
     # render and encode in a second process, beside the run (the same frames): the run
     # then pays only for sending each frame's poses
     background: bool = True
+    # processes drawing a background video's frames, each every n-th frame (the first
+    # encodes them all): the same file, sooner where the cores are there
+    renderers: int = 2
 
     def __post_init__(self):
         if self.camera not in CAMERAS:
@@ -71,6 +74,8 @@ class VideoOptions:
             raise OptionError("msaa", f"must be 0, 2, 4 or 8, got {self.msaa}")
         if not 0 <= self.quality <= 10:
             raise OptionError("quality", f"must be in 0..10, got {self.quality}")
+        if not 1 <= self.renderers <= 8:
+            raise OptionError("renderers", f"must be in 1..8, got {self.renderers}")
 
     @property
     def frame_period(self) -> float:
@@ -119,6 +124,9 @@ class VideoRecorder:
         self.options = options or VideoOptions()
         self.model = model if model is not None else build_model(scenario)
         self.frames = 0
+        # False: frames are drawn and returned, not encoded (a renderer whose frames
+        # another recorder's encoder takes, :meth:`append`)
+        self.encode = True
         self.renderer: Any = None
         self._writer: Any = None
         self._tmp: Path | None = None
@@ -200,17 +208,33 @@ class VideoRecorder:
 
     def frame_qpos(self, qpos: np.ndarray, t: float) -> np.ndarray:
         """:meth:`frame` of the world posed at ``qpos`` (the simulator's, or a replay's)."""
+        return self.frame(self._posed(qpos, t), t)
+
+    def skip_qpos(self, qpos: np.ndarray, t: float) -> None:
+        """What :meth:`frame_qpos` keeps of a frame, without drawing it: the robot's trail
+        grows as it would (a frame another renderer draws, see :meth:`append`)."""
+        self._trail.add(self._pose(self._posed(qpos, t)))
+
+    def append(self, pixels: np.ndarray) -> None:
+        """Append a frame drawn elsewhere (another recorder of the same world and options,
+        its trail kept by :meth:`skip_qpos` here) to the video."""
+        if self._writer is None:
+            self.open()
+        self._writer.append_data(pixels)
+        self.frames += 1
+
+    def _posed(self, qpos: np.ndarray, t: float) -> mujoco.MjData:
         if self._data is None:
             self._data = mujoco.MjData(self.model)
         self._data.qpos[:] = qpos
         self._data.time = t
         pose_world(self.model, self._data)
-        return self.frame(self._data, t)
+        return self._data
 
     def begin(self, data: mujoco.MjData) -> mujoco.MjvScene:
         """Start a frame: the scene of ``data`` seen by the camera, to draw on (the encoder
         is started by the first frame)."""
-        if self._writer is None:
+        if self._writer is None and self.encode:
             self.open()
         self.renderer.update_scene(data, camera=self._camera)
         self._floor.draw(self.renderer.scene)
@@ -222,7 +246,8 @@ class VideoRecorder:
         append it to the video and return it."""
         pixels, depth = self.renderer.render_with_depth()
         self._lines.draw(pixels, depth, self._shown, self._camera.fixedcamid, self._strokes)
-        self._writer.append_data(pixels)
+        if self.encode:
+            self._writer.append_data(pixels)
         self.frames += 1
         return pixels
 
@@ -431,7 +456,7 @@ def open_video(path: str | Path, scenario: Scenario, simulator: Any,
         model = model if model is not None else build_model(scenario)
         recorder: VideoRecorder | BackgroundVideo = BackgroundVideo(
             VideoRecorder, path, scenario, options, model, model=model, options=options,
-            progress=progress)
+            progress=progress, renderers=options.renderers)
     else:
         recorder = VideoRecorder(path, scenario, options, model=model)
     try:
