@@ -245,8 +245,11 @@ def _serve(conn, index: int, count: int, peers: list, rendered, stop, tmp) -> No
                 return  # asked to stop, or the run is gone
             try:
                 if name == "finish":
+                    if index > 0:
+                        conn.send(("finished", None))
+                        return
                     tmp.value = b""
-                    conn.send(("finished", str(recorder.finish()) if index == 0 else None))
+                    conn.send(("finished", str(recorder.finish())))
                     return
                 if name != "frame_qpos":
                     getattr(recorder, name)(*call_args)
