@@ -56,8 +56,9 @@ class VideoOptions:
     # then pays only for sending each frame's poses
     background: bool = True
     # processes drawing a background video's frames, each every n-th frame (the first
-    # encodes them all): the same file, sooner where the cores are there
-    renderers: int = 2
+    # encodes them all): the same file. On 2 cores a second one gained nothing measurable
+    # (the frames, the run and the encoder already keep both busy); for more cores.
+    renderers: int = 1
 
     def __post_init__(self):
         if self.camera not in CAMERAS:
