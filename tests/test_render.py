@@ -164,7 +164,7 @@ def _rendered_at(scenario, options, pose, t):
 def test_kinematic_video_frames_show_what_the_physics_would(tmp_path, camera):
     from tracking.controllers import make_controller
     from tracking.experiments.run import run
-    from tracking.output.render import open_video
+    from tracking.output.filming import open_video
     from tracking.plants import make_simulator
 
     sc = load_scenario("lissajous", {"time.duration": 20.0})

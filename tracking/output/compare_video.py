@@ -5,7 +5,7 @@ The video is made by the one renderer (:class:`tracking.output.render.VideoRecor
 the scenario's world with one robot per controller: the world's own robot and copies of
 ``models/diffdrive.xml`` attached with a name prefix (``robot1/``, ...), each recoloured.
 None of them is simulated: the recorded poses are replayed, interpolated between control
-steps as :class:`~tracking.output.render.PoseReplay` does, so runs of any plant are filmed
+steps as :class:`~tracking.output.filming.PoseReplay` does, so runs of any plant are filmed
 alike. Each frame shows the reference path (blue), every robot with its trail, heading
 arrow in its colour and its name, the current reference point (a small blue sphere), and
 a legend with the time and each controller's colour and position error.

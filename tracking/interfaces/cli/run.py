@@ -107,7 +107,7 @@ def simulate(args: argparse.Namespace, scenario, controller, simulator,
     recorder, observers = None, []
     try:
         if video is not None:
-            from tracking.output.render import open_video
+            from tracking.output.filming import open_video
 
             recorder, observers = open_video(args.video, scenario, simulator, video, progress)
         try:
