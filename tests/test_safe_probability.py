@@ -201,3 +201,27 @@ def test_compiled_steps_give_numpys_set_to_the_bit(sim, monkeypatch):
     assert fast.info["steps"] == slow.info["steps"] == 4
     assert 0.05 < (fast.W >= LEVEL).mean() < 0.95  # a set with a boundary to get wrong
     np.testing.assert_array_equal(fast.W, slow.W)
+
+
+def test_a_set_is_loaded_once_a_process_and_read_only(cache, scenario, monkeypatch):
+    """A sweep's runs of one scenario share the set: asked again, the process gives the set
+    it holds without reading its file (here: the file changed behind it is not read), a
+    set of other options is its own, and only the last IN_MEMORY_SETS are held."""
+    from tracking.controllers import kernel
+
+    spec = ProbabilitySpec(cell=0.2, headings=8)
+    first = probability_for(scenario, EulerModel(), spec)
+    reads = []
+    monkeypatch.setattr(SafeProbability, "load", classmethod(
+        lambda cls, path: reads.append(path) or pytest.fail("read again")))
+    assert probability_for(scenario, EulerModel(), spec) is first and not reads
+    assert not first.W.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        first.W[0, 0, 0, 0] = 0.0
+    monkeypatch.undo()
+    other = probability_for(scenario, EulerModel(), ProbabilitySpec(cell=0.2, headings=12))
+    assert other is not first and other.key != first.key
+    assert len(kernel._IN_MEMORY) <= kernel.IN_MEMORY_SETS
+    monkeypatch.setattr(kernel, "IN_MEMORY_SETS", 1)
+    third = probability_for(scenario, EulerModel(), ProbabilitySpec(cell=0.25, headings=8))
+    assert list(kernel._IN_MEMORY.values()) == [third]  # the others let go

@@ -46,6 +46,7 @@ import os
 import time
 import zipfile
 import zlib
+from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from statistics import NormalDist
@@ -322,26 +323,44 @@ def cache_dir() -> Path:
     return Path(base) / "tracking" / "kernel"
 
 
+# The sets this process loaded or computed last, by cache file, read-only: a sweep's runs
+# of one scenario share one (loading a set took 0.19 s a run, a quarter of a filtered
+# MuJoCo bench's time, measured).
+_IN_MEMORY: OrderedDict[str, Any] = OrderedDict()
+IN_MEMORY_SETS = 4
+
+
 def cached(what: str, path: Path, key: str, load, compute, name: str, cache: bool = True):
-    """A computed set by its cache file: ``load(path)`` when it holds ``key``, else
-    ``compute()``, saved there (when ``cache``). One process computes a set at a time (a
-    lock beside the file): another asking meanwhile waits and loads it. A damaged file is
-    said and recomputed."""
+    """A computed set by its cache file: the one this process holds for it (one of its last
+    ``IN_MEMORY_SETS``), else ``load(path)`` when it holds ``key``, else ``compute()``,
+    saved there (when ``cache``). One process computes a set at a time (a lock beside the
+    file): another asking meanwhile waits and loads it. A damaged file is said and
+    recomputed. The set's arrays are read-only."""
     if not cache:
         return compute()
+    held = _IN_MEMORY.get(str(path))
+    if held is not None and held.key == key:
+        _IN_MEMORY.move_to_end(str(path))
+        return held
     log = logging.getLogger("tracking")
     with exclusive(path.with_suffix(".lock")):
+        found = None
         if path.is_file():
             try:
                 found = load(path)
-                if found.key == key:
-                    return found
             except UserError as exc:  # a damaged cache entry is ours: say so and recompute
                 log.warning(f"{what}: ignoring cached {path}: {exc}")
-        log.info(f"{what}: computing it for {name} (cached in {path})")
-        made = compute()
-        made.save(path)
-    return made
+        if found is None or found.key != key:
+            log.info(f"{what}: computing it for {name} (cached in {path})")
+            found = compute()
+            found.save(path)
+    for value in vars(found).values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    _IN_MEMORY[str(path)] = found
+    while len(_IN_MEMORY) > IN_MEMORY_SETS:
+        _IN_MEMORY.popitem(last=False)
+    return found
 
 
 def kernel_for(scenario: Scenario, model: PlantModel, spec: KernelSpec,
@@ -353,6 +372,6 @@ def kernel_for(scenario: Scenario, model: PlantModel, spec: KernelSpec,
                   f"{scenario.name} ({model.name} model)", cache)
 
 
-__all__ = ["Kernel", "KernelSpec", "MODEL_ERROR", "cache_dir", "cached", "compute_kernel",
-           "control_grid", "kernel_for", "kernel_key", "lag_error", "leave_probability",
-           "model_error"]
+__all__ = ["IN_MEMORY_SETS", "Kernel", "KernelSpec", "MODEL_ERROR", "cache_dir", "cached",
+           "compute_kernel", "control_grid", "kernel_for", "kernel_key", "lag_error",
+           "leave_probability", "model_error"]
