@@ -188,3 +188,21 @@ def test_bad_executor_arguments_are_one_clear_error():
         Executor(max_retries=-1)
     with pytest.raises(UserError, match="unknown backend 'dask'"):
         Executor(backend="dask")
+
+
+def _pid(job):
+    return os.getpid()
+
+
+def test_local_workers_keep_to_a_group_of_jobs():
+    """With ``group``, a free local worker takes its group's next job first, then a group
+    no other worker is on: every group runs in one worker but the last (the worker done
+    first joins it), and every job runs once."""
+    jobs = [f"{g}{i}" for g in "abcdef" for i in range(4)]
+    done = {}
+    with Executor(workers=2) as ex:
+        ex.map(_pid, jobs, key=str, on_done=done.__setitem__,
+               on_lost=lambda job, cause: pytest.fail(cause), group=lambda job: job[0])
+    assert sorted(done) == sorted(jobs) and len(set(done.values())) == 2
+    workers = {g: {done[j] for j in jobs if j[0] == g} for g in "abcdef"}
+    assert sum(len(pids) > 1 for pids in workers.values()) <= 1

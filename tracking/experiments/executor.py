@@ -17,6 +17,10 @@ controllers) from one ``map`` to the next.
   (:func:`start_local_ray`); tasks are retried by Ray ``max_retries`` times when their
   worker dies.
 * Every job has a stable id (``key(job)``): a job that was retried hands one result.
+* ``group(job)`` (optional) names what a job builds that its group's other jobs reuse (a
+  sweep's controller for one scenario and plant): a local worker takes its group's next
+  job first, then a group no other worker is on, so each group is built in as few
+  workers as it can be.
 
 Test hook: a worker about to run a job whose id is in ``$TRACKING_TEST_KILL`` (a comma
 list) kills itself with SIGKILL, every time; one in ``$TRACKING_TEST_KILL_ONCE`` (``*``: every
@@ -125,10 +129,11 @@ class Executor:
             self._impl = None
 
     def map(self, fn: Callable[[Any], Any], jobs: Iterable[Any], *, key: Callable[[Any], str],
-            on_done: Done, on_lost: Lost) -> None:
+            on_done: Done, on_lost: Lost, group: Callable[[Any], Any] | None = None) -> None:
         """Run ``fn(job)`` for every job (``fn`` importable by name: it goes to other
         processes); ``on_done(job, result)`` as each finishes, once per ``key(job)``;
-        ``on_lost(job, cause)`` for a job that raised or whose workers all died."""
+        ``on_lost(job, cause)`` for a job that raised or whose workers all died. ``group``:
+        see the module docstring (local workers only)."""
         if self._impl is None:
             raise RuntimeError("Executor.map outside its `with` block")
         seen: set[str] = set()
@@ -141,7 +146,10 @@ class Executor:
                     callback(job, value)
             return call
 
-        self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost))
+        if isinstance(self._impl, _LocalPool):
+            self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost), group)
+        else:
+            self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost))
 
 
 class _Inline:
@@ -210,6 +218,7 @@ class _Slot:
             self.proc.start()
         child.close()
         self.job: tuple[str, Any] | None = None
+        self.group: Any = None  # the group of its last job
 
     def stop(self, now: bool = False) -> None:
         with contextlib.suppress(OSError):
@@ -235,13 +244,14 @@ class _LocalPool:
             slot.stop(now)
         self.slots = []
 
-    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost) -> None:
+    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost, group=None) -> None:
         queue: deque[Any] = deque(jobs)
         deaths: dict[str, int] = {}
+        groups = None if group is None else {key(job): group(job) for job in jobs}
         while queue or any(s.job is not None for s in self.slots):
             for slot in self.slots:
                 if slot.job is None and queue:
-                    job = queue.popleft()
+                    job = self._next(queue, slot, groups, key)
                     slot.job = (key(job), job)
                     try:
                         slot.conn.send((fn, job, key(job)))
@@ -254,6 +264,26 @@ class _LocalPool:
                 self._read(slot, on_done, on_lost)
                 if not alive:
                     self._replace(i, queue, deaths, on_lost)
+
+    def _next(self, queue: deque, slot: _Slot, groups: dict | None, key) -> Any:
+        """The job ``slot`` runs next, taken from ``queue``: the first of its last job's
+        group, else the first of a group no other slot is on, else the first (``groups``:
+        each job's group by its key)."""
+        if groups is None:
+            return queue.popleft()
+        taken = {s.group for s in self.slots if s is not slot}
+        pick = None
+        for i, job in enumerate(queue):
+            g = groups[key(job)]
+            if g == slot.group:
+                pick = i
+                break
+            if pick is None and g not in taken:
+                pick = i
+        job = queue[pick or 0]
+        del queue[pick or 0]
+        slot.group = groups[key(job)]
+        return job
 
     def _read(self, slot: _Slot, on_done: Done, on_lost: Lost) -> None:
         """Handle every message waiting on ``slot``'s pipe."""

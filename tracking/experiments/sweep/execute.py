@@ -135,10 +135,18 @@ def run_tasks(executor: Executor, tasks: Sequence[Task],
     for batch in policy_batches(tasks):
         executor.map(run_task, batch, key=_task_id,
                      on_done=lambda _task, row: on_row(row),
-                     on_lost=lambda task, cause: on_row(failed_row(task, cause)))
+                     on_lost=lambda task, cause: on_row(failed_row(task, cause)),
+                     group=_built_together)
 
 
 def _task_id(task: Task) -> str:
     return task.task_id
+
+
+def _built_together(task: Task) -> str:
+    """What a worker builds for a task and reuses for the others of the same group (the
+    controller, its solvers, policy or safe set, the scenario's world): one scenario,
+    plant and controller, with the same fixed values."""
+    return repr((task.scenario, task.sim, task.controller, task.fixed))
 
 
