@@ -151,6 +151,14 @@ class Wrapper(Controller):
         """The control to apply at step ``k`` from ``state`` where the wrapped controller
         asks for ``nominal`` (checked: 2 finite numbers within the box)."""
 
+    def safety_info(self, **extra: Any) -> dict[str, Any]:
+        """The wrapped controller's ``info()`` with this filter's ``safety`` table: its
+        margin, interventions and own time a step, and ``extra``."""
+        return {**self.inner.info(),
+                "safety": {"filter": True, "margin": self.margin,
+                           "interventions": self.interventions,
+                           "filter_ms": self.filter_ms(), **extra}}
+
     def filter_ms(self) -> dict[str, float]:
         """The filter's own time a step [ms] over the run: median, p99 and mean."""
         t = np.asarray(self.filter_times or [0.0]) * 1e3

@@ -263,11 +263,7 @@ class KernelFilter(Wrapper):
         return U[i].copy()
 
     def info(self) -> dict[str, Any]:
-        return {**self.inner.info(),
-                "safety": {"filter": True, "margin": self.margin,
-                           "interventions": self.interventions,
-                           "steps_outside": self.outside_steps,
-                           "filter_ms": self.filter_ms(), **self._set_info()}}
+        return self.safety_info(steps_outside=self.outside_steps, **self._set_info())
 
     def _set_info(self) -> dict[str, Any]:
         kern = self.kernel

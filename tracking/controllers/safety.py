@@ -358,10 +358,7 @@ class SafetyFilter(Wrapper):
         return U[i].copy()
 
     def info(self) -> dict[str, Any]:
-        return {**self.inner.info(),
-                "safety": {"filter": True, "margin": self.margin,
-                           "interventions": self.interventions,
-                           "filter_ms": self.filter_ms()}}
+        return self.safety_info()
 
 
 def recovery_control(check: ClearanceCheck, state: np.ndarray, u_prev: np.ndarray,

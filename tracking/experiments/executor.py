@@ -146,16 +146,13 @@ class Executor:
                     callback(job, value)
             return call
 
-        if isinstance(self._impl, _LocalPool):
-            self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost), group)
-        else:
-            self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost))
+        self._impl.map(fn, list(jobs), key, once(on_done), once(on_lost), group)
 
 
 class _Inline:
     """One worker: this process (a test's monkeypatched registry is seen)."""
 
-    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost) -> None:
+    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost, group=None) -> None:
         for job in jobs:
             try:
                 result = fn(job)
@@ -385,7 +382,7 @@ class _RayPool:
             self.ray.shutdown()
             self.started = False
 
-    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost) -> None:
+    def map(self, fn, jobs, key, on_done: Done, on_lost: Lost, group=None) -> None:
         errors = self.ray.exceptions
         pending = {self.remote.remote(fn, job, key(job)): job for job in jobs}
         while pending:
